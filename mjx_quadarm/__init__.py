@@ -20,4 +20,8 @@ def __getattr__(name):
         from .validation import validate
 
         return validate
+    if name == "run":
+        from .single import run
+
+        return run
     raise AttributeError(name)

@@ -78,6 +78,30 @@ def mass_matrix_dot(v: VehicleParams, q, qd):
     return jax.jvp(lambda qq: mass_matrix(v, qq), (q,), (qd,))[1]
 
 
+def _kinetic_energy_direct(v: VehicleParams, q, qd):
+    """``T(q, q_dot)`` from body velocities, without forming ``M`` (cheap to differentiate)."""
+    vel = jax.jvp(lambda qq: _positions(v, qq), (q,), (qd,))[1]  # (4, 3)
+    f = kin.forward_kinematics(v, q)
+    masses = jnp.stack([jnp.asarray(v.m0), jnp.asarray(v.m1), jnp.asarray(v.m2), jnp.asarray(v.mp)]).astype(q.dtype)
+    T = 0.5 * jnp.dot(masses, jnp.sum(vel * vel, axis=1))
+    for Jw, R, I in zip(kin.angular_velocity_jacobians(q), (f.R_world_body, f.R_world_link1, f.R_world_link2),
+                        (v.I0, v.I1, v.I2)):
+        w_body = R.T @ (Jw @ qd)
+        T = T + 0.5 * jnp.dot(w_body * jnp.asarray(I, q.dtype), w_body)
+    return T
+
+
+def coriolis_vector(v: VehicleParams, q, qd):
+    """``C(q, q_dot) q_dot = M_dot q_dot - dT/dq`` (10,), without forming ``C``.
+
+    ``M_dot q_dot`` is the derivative along ``q_dot`` of the momentum ``dT/dq_dot = M q_dot``.
+    Equal to ``coriolis_matrix(v, q, qd) @ qd`` (tested).
+    """
+    momentum = lambda qq: jax.grad(_kinetic_energy_direct, argnums=2)(v, qq, qd)  # noqa: E731
+    M_dot_qd = jax.jvp(momentum, (q,), (qd,))[1]
+    return M_dot_qd - jax.grad(_kinetic_energy_direct, argnums=1)(v, q, qd)
+
+
 def input_matrix(q):
     """Input matrix ``B(q)`` (10 x 6) mapping ``u`` to generalized forces (eq. 11)."""
     eta = q[3:6]

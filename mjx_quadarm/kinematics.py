@@ -92,8 +92,16 @@ def swing_from_dir(q_c):
 
 
 def swing_angle(theta_x, theta_y):
-    """Total swing angle from the vertical ``arccos(cos tx cos ty)`` [rad]."""
-    return jnp.arccos(jnp.clip(jnp.cos(theta_x) * jnp.cos(theta_y), -1.0, 1.0))
+    """Total swing angle from the vertical ``arccos(cos tx cos ty)`` [rad].
+
+    Evaluated as ``atan2(|q_c,horizontal|, q_c,z)``, which is equal but has a finite derivative
+    at zero swing (``arccos`` has an infinite one there, which poisons gradients).
+    """
+    q_c = cable_dir(theta_x, theta_y)
+    h2 = q_c[0] ** 2 + q_c[1] ** 2
+    pos = h2 > 0
+    h = jnp.where(pos, jnp.sqrt(jnp.where(pos, h2, 1.0)), 0.0)
+    return jnp.arctan2(h, q_c[2])
 
 
 class Frames(NamedTuple):

@@ -1,6 +1,10 @@
 import os
 import subprocess
 import sys
+from contextlib import nullcontext as _nullcontext
+
+import numpy as np
+import pytest
 
 from mjx_quadarm import cli, validation
 
@@ -32,3 +36,48 @@ def test_xla_flag_set_only_when_user_has_none():
     env["XLA_FLAGS"] = "--xla_dump_to=/tmp/x"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "--xla_dump_to=/tmp/x"
+
+
+def test_run_writes_row_timeseries_and_figure(tmp_path, capsys):
+    import pandas as pd
+
+    out = tmp_path / "run"
+    rc = cli.main(["run", "--scenario", "step", "--controller", "mcg", "--mode", "coop", "--k-coup", "0.5",
+                   "--mass", "0.24", "--length", "1.15", "--out", str(out)])
+    assert rc == 0
+    row = pd.read_parquet(out / "metrics.parquet")
+    assert len(row) == 1
+    for col in ("scenario", "controller", "mode", "k_coup", "m_p", "l_p", "speed", "seed", "true_mp", "true_I0_xx",
+                "rms_error_m", "max_swing_deg", "settling_time_s", "overshoot_pct", "steady_state_error_cm",
+                "tendon_stretch_max", "slack_fraction", "status", "config_hash", "package_version", "git_commit",
+                "jax_version", "mujoco_version", "device_kind", "wall_time_s"):
+        assert col in row.columns, col
+    assert row["status"].iloc[0] != "diverged"
+    ts = pd.read_parquet(out / "timeseries.parquet")
+    assert np.allclose(np.diff(ts["t"]), 0.01, atol=1e-5) and ts["t"].iloc[-1] >= 24.9
+    assert (out / "run.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--controller", "lqr"], "controller"),
+    (["--scenario", "circle"], "scenario"),
+    (["--mass", "-0.1"], "mass"),
+    (["--mass", "3.0"], "mass"),
+    (["--length", "0"], "length"),
+    (["--k-coup", "1.5"], "k-coup"),
+    (["--controller", "pd", "--mode", "coop"], "mode"),
+    (["--mode", "both"], "mode"),
+    (["--mass", "heavy"], "--mass"),
+    (["--plant", "rope"], "plant"),
+])
+def test_run_bad_input_is_one_line_exit_2(args, field, tmp_path, capsys):
+    base = {"--scenario": "step", "--controller": "mcg", "--mass": "0.24", "--length": "1.15", "--out": str(tmp_path)}
+    for k, v in zip(args[::2], args[1::2]):
+        base[k] = v
+    argv = ["run"] + [x for kv in base.items() for x in kv]
+    with pytest.raises(SystemExit) if field.startswith("--") else _nullcontext():
+        rc = cli.main(argv)
+        assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0], err
+    assert not (tmp_path / "metrics.parquet").exists()

@@ -1,0 +1,331 @@
+"""Controllers ``pd`` and ``mcg`` (paper Section 3; SPEC section 5), pure JAX, one vehicle.
+
+A controller is built once from its name and swing mode (``make_controller``); the returned
+function ``control(gains, model, ref, ff, q, q_dot) -> (u, info)`` sees only measured states,
+the reference, and its own model parameters ``model`` (a ``VehicleParams``; nominal, identified,
+or with an estimated payload mass). ``u = [f_T, tau_phi, tau_theta, tau_psi, tau_a1, tau_a2]``.
+
+``pd``: position PD to thrust and attitude (eqs. 14-19), SO(3) attitude PD without gyroscopic or
+feed-forward terms, arm held at zero by a joint PD.
+
+``mcg``: the same position law and attitude command, the SO(3) law with gyroscopic and
+feed-forward terms (eq. 23) turned into desired accelerations ``a_a,d`` of all eight actuated
+coordinates, swing compensation by weighted least squares (eqs. 26-32), and the MCG law
+``u = B_a^+ (M_aa a_comp + M_au q_ddot_u* + C_a + G_a)`` (eqs. 34-37). Our readings where the
+paper is silent (also in ``docs/controllers.md``):
+
+- eq. 28 with its signs restored: ``r = K_D,u q_dot_u + K_P,u q_u - C_u q_dot - G_u``;
+- ``K_P,u = k_Pu (m_p g l_p) I`` and ``K_D,u = 2 zeta_u sqrt(K_P,u m_p l_p^2) I`` from the controller's
+  model, so that ``k_Pu = 1`` leaves the natural gravity stiffness and adds only damping
+  (Table 4 gives no swing gains);
+- Tikhonov ``eps = eps_wls * tr(A A^T) / 2`` (relative, so one value serves every m_p, l_p);
+- the platform-translation part of the correction enters through the thrust direction: the
+  corrected ``a_p`` is what the attitude command is built from (a quadrotor realizes horizontal
+  acceleration only by tilting), and ``eta_ddot,d`` is recomputed from it;
+- saturation priority (section 5.1): the correction is scaled by the largest ``s`` in [0, 1] that
+  keeps every rotor thrust (under thrust and roll/pitch torque) and both arm torques inside their
+  bounds, and the corrected desired tilt within ``tilt_max`` (the working domain's pi/6), so
+  altitude and attitude come first.
+- ``omega_d`` and its derivative are the feed-forward of the attitude the reference acceleration
+  alone demands (exact, by forward-mode AD through the trajectory); feedback adds none.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import dynamics as dyn
+from . import kinematics as kin
+from .attitude import attitude_errors, desired_rotation, hat
+from .params import ActuatorParams, VehicleParams, thrust_bounds
+from .trajectories import Reference
+
+
+class ControllerName(str, Enum):
+    PD = "pd"
+    MCG = "mcg"
+
+
+class SwingMode(str, Enum):
+    """Which columns of ``M_ua`` the swing correction may use (SPEC section 5)."""
+
+    NONE = "none"
+    ARM = "arm"  # columns 6:8 (arm joints)
+    UAV = "uav"  # columns 0:6 (platform)
+    COOP = "coop"  # all eight
+
+
+MODE_COLUMNS = {
+    SwingMode.NONE: np.zeros(8),
+    SwingMode.ARM: np.r_[np.zeros(6), np.ones(2)],
+    SwingMode.UAV: np.r_[np.ones(6), np.zeros(2)],
+    SwingMode.COOP: np.ones(8),
+}
+
+
+class PDGains(NamedTuple):
+    """Table 4 "Traditional" gains; arm-joint gains are ours (the paper gives none).
+
+    kp_pos [1/s^2], kd_pos [1/s] (eq. 14); kp_att [N m/rad], kd_att [N m s/rad];
+    kp_arm [N m/rad], kd_arm [N m s/rad].
+    """
+
+    kp_pos: np.ndarray
+    kd_pos: np.ndarray
+    kp_att: np.ndarray
+    kd_att: np.ndarray
+    kp_arm: np.ndarray
+    kd_arm: np.ndarray
+
+
+class MCGGains(NamedTuple):
+    """Table 4 MCG-FBL gains plus the terms the paper leaves open.
+
+    kp_pos [1/s^2], kd_pos [1/s]; kp_att [N m/rad], kd_att [N m s/rad] (eq. 23, divided by the
+    UAV inertia into angular accelerations); kp_arm [1/s^2], kd_arm [1/s] (arm held at zero);
+    swing_stiffness [-] and swing_damping [-] (``K_P,u, K_D,u`` relative to the payload
+    pendulum, see module docstring); k_coup [-] in [0, 1] (eq. 32); eps_wls [-] (eq. 31);
+    svd_tol [-] (eq. 37, threshold relative to sigma_max); tilt_max [rad]: the swing correction
+    may not tilt the desired attitude past this (command shaping, section 5.1).
+    """
+
+    kp_pos: np.ndarray
+    kd_pos: np.ndarray
+    kp_att: np.ndarray
+    kd_att: np.ndarray
+    kp_arm: np.ndarray
+    kd_arm: np.ndarray
+    swing_stiffness: np.ndarray
+    swing_damping: np.ndarray
+    k_coup: float
+    eps_wls: float
+    svd_tol: float
+    tilt_max: float
+
+
+def pd_gains() -> PDGains:
+    return PDGains(
+        kp_pos=np.array([2.0, 2.0, 4.0]), kd_pos=np.array([3.0, 3.0, 4.0]),
+        kp_att=np.array([6.45, 6.33, 1.53]), kd_att=np.array([0.84, 0.83, 0.28]),
+        kp_arm=np.array([0.01, 0.05]), kd_arm=np.array([0.002, 0.01]),
+    )
+
+
+def mcg_gains(k_coup: float = 1.0) -> MCGGains:
+    return MCGGains(
+        kp_pos=np.array([3.0, 3.0, 5.0]), kd_pos=np.array([4.0, 4.0, 5.0]),
+        kp_att=np.array([8.0, 8.0, 3.0]), kd_att=np.array([1.2, 1.2, 0.5]),
+        kp_arm=np.array([25.0, 25.0]), kd_arm=np.array([10.0, 10.0]),
+        swing_stiffness=np.array([1.0, 1.0]), swing_damping=np.array([0.5, 0.5]),
+        k_coup=float(k_coup), eps_wls=1e-3, svd_tol=1e-3, tilt_max=float(np.pi / 6),
+    )
+
+
+class AttitudeFF(NamedTuple):
+    """Attitude feed-forward: desired body rate [rad/s] and its derivative [rad/s^2]."""
+
+    w_d: jnp.ndarray
+    w_d_dot: jnp.ndarray
+
+
+class ControlInfo(NamedTuple):
+    """Diagnostics of one control step."""
+
+    delta_norm: jnp.ndarray  # |k_coup * Delta a_a| before shaping
+    shaping: jnp.ndarray  # scale s in [0, 1] kept of the swing correction
+    R_d: jnp.ndarray  # desired attitude
+
+
+E_Z = np.array([0.0, 0.0, 1.0])
+
+
+def _position_accel(gains, ref: Reference, q, qd):
+    """``a_p,d = p_ddot_d + K_D,p (p_dot_d - p_dot) + K_P,p (p_d - p)`` (eq. 14)."""
+    return ref.a + gains.kd_pos * (ref.v - qd[0:3]) + gains.kp_pos * (ref.p - q[0:3])
+
+
+def pd_control(gains: PDGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
+    """Traditional PD (Table 4): eqs. 14-19, SO(3) PD without gyroscopic or feed-forward terms."""
+    g_vec = model.g * jnp.asarray(E_Z, q.dtype)
+    a_p = _position_accel(gains, ref, q, qd)
+    f_T = model.m_total * jnp.linalg.norm(a_p + g_vec)  # eq. 15
+    R_d = desired_rotation(a_p + g_vec, ref.yaw)
+    R = kin.R_world_body(q[3:6])
+    w_b = kin.T_body_euler(q[3:6]) @ qd[3:6]
+    e_R, _, _ = attitude_errors(R, R_d, w_b, jnp.zeros(3, q.dtype))
+    tau = -gains.kp_att * e_R - gains.kd_att * w_b
+    tau_arm = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
+    u = jnp.concatenate([f_T[None], tau, tau_arm])
+    zero = jnp.zeros((), q.dtype)
+    return u, ControlInfo(zero, zero + 1.0, R_d)
+
+
+def regularized_pinv(B, rel_tol):
+    """``B^+ = V Sigma_r^-1 U^T`` dropping singular values ``<= rel_tol * sigma_max`` (eqs. 36-37).
+
+    The SVD's derivative is undefined where singular values coincide (``B_a`` has five equal ones
+    at level flight), so gradients flow through the equal, smooth ``(B^T B)^-1 B^T`` whenever no
+    singular value is dropped; the thresholded SVD value is used (without gradient) otherwise.
+    """
+    B_ng = jax.lax.stop_gradient(B)
+    U, S, Vt = jnp.linalg.svd(B_ng, full_matrices=False)
+    keep = S > rel_tol * S[0]
+    S_inv = jnp.where(keep, 1.0 / jnp.where(keep, S, 1.0), 0.0)
+    p_svd = (Vt.T * S_inv) @ U.T
+    full_rank = jnp.all(keep)
+    B_safe = jnp.where(full_rank, B, jnp.eye(*B.shape, dtype=B.dtype))
+    p_smooth = jnp.linalg.solve(B_safe.T @ B_safe, B_safe.T)
+    return jnp.where(full_rank, p_smooth, p_svd)
+
+
+def wls_correction(M_ua, M_uu, e, columns, eps_rel):
+    """``Delta = argmin |M_ua' d - e|^2_W + eps |d|^2`` with ``W = M_uu^-1`` (eqs. 30-31).
+
+    ``M_ua'`` keeps only ``columns`` (a 0/1 mask of the eight actuated coordinates), so the
+    correction is exactly zero outside them. Closed form ``A^T (A A^T + eps I)^-1 b`` with
+    ``A = L^T M_ua'``, ``b = L^T e`` and ``W = L L^T``; ``eps = eps_rel tr(A A^T) / 2``.
+    """
+    L = jnp.linalg.cholesky(jnp.linalg.inv(M_uu))
+    A = L.T @ (M_ua * columns)
+    b = L.T @ e
+    AAt = A @ A.T
+    eps = eps_rel * 0.5 * jnp.trace(AAt) + 1e-30
+    return A.T @ jnp.linalg.solve(AAt + eps * jnp.eye(2, dtype=AAt.dtype), b)
+
+
+def swing_gains(gains: MCGGains, model: VehicleParams):
+    """``(K_P,u, K_D,u)`` diagonals from the pendulum of the controller's model."""
+    k_grav = model.mp * model.g * model.lp
+    kp = gains.swing_stiffness * k_grav
+    kd = 2.0 * gains.swing_damping * jnp.sqrt(kp * model.mp * model.lp**2)
+    return kp, kd
+
+
+def _attitude_accel(gains: MCGGains, model: VehicleParams, R_d, ff: AttitudeFF, q, qd):
+    """``eta_ddot,d`` from eq. 23 divided by the UAV inertia (gyroscopic term left to ``C``)."""
+    eta, eta_dot = q[3:6], qd[3:6]
+    Tb = kin.T_body_euler(eta)
+    w_b = Tb @ eta_dot
+    R = kin.R_world_body(eta)
+    e_R, e_w, R_e = attitude_errors(R, R_d, w_b, ff.w_d)
+    J = jnp.asarray(model.I0, q.dtype)
+    w_dot = (-gains.kp_att * e_R - gains.kd_att * e_w) / J + R_e.T @ ff.w_d_dot - hat(w_b) @ (R_e.T @ ff.w_d)
+    Tb_dot = jax.jvp(kin.T_body_euler, (eta,), (eta_dot,))[1]
+    return jnp.linalg.solve(Tb, w_dot - Tb_dot @ eta_dot)
+
+
+def _mcg_control(mode: SwingMode):
+    cols = MODE_COLUMNS[mode]
+
+    def control(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
+        dt = q.dtype
+        g_vec = model.g * jnp.asarray(E_Z, dt)
+        M = dyn.mass_matrix(model, q)
+        h = dyn.coriolis_vector(model, q, qd)
+        G = dyn.gravity_vector(model, q)
+        B_a = dyn.input_matrix(q)[0:8]
+        M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
+        B_pinv = regularized_pinv(B_a, gains.svd_tol)
+        alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
+
+        def accel_command(a_p, extra):
+            """``a_a,d`` for a position acceleration, plus an attitude/arm correction ``extra`` (5,)."""
+            R_d = desired_rotation(a_p + g_vec, ref.yaw)
+            eta_dd = _attitude_accel(gains, model, R_d, ff, q, qd)
+            return jnp.concatenate([a_p, eta_dd + extra[0:3], alpha_dd + extra[3:5]]), R_d
+
+        def mcg_law(a_comp):
+            """Eqs. 34-35."""
+            qdd_u = -jnp.linalg.solve(M_uu, M_ua @ a_comp + h[8:] + G[8:])
+            return B_pinv @ (M_aa @ a_comp + M_au @ qdd_u + h[:8] + G[:8])
+
+        a_p = _position_accel(gains, ref, q, qd)
+        a_nom, R_d = accel_command(a_p, jnp.zeros(5, dt))
+        u_nom = mcg_law(a_nom)
+        if mode is SwingMode.NONE:
+            zero = jnp.zeros((), dt)
+            return u_nom, ControlInfo(zero, zero + 1.0, R_d)
+        kp_u, kd_u = swing_gains(gains, model)
+        r = kd_u * qd[8:] + kp_u * q[8:] - h[8:] - G[8:]  # eq. 28
+        e = M_ua @ a_nom - r  # eq. 29
+        delta = gains.k_coup * wls_correction(M_ua, M_uu, e, jnp.asarray(cols, dt), gains.eps_wls)
+        a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
+        u_full = mcg_law(a_full)
+        s = _shaping_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max)
+        return u_nom + s * (u_full - u_nom), ControlInfo(jnp.linalg.norm(delta), s, R_d_full)
+
+    return control
+
+
+def _linear_room(x, d, lo, hi):
+    """Largest ``s >= 0`` with ``lo <= x + s d <= hi`` element-wise (0 where ``x`` is already outside)."""
+    room = jnp.where(d > 0, hi - x, x - lo)
+    mag = jnp.abs(d)
+    s = jnp.where(mag > 1e-12, jnp.maximum(room, 0.0) / jnp.where(mag > 1e-12, mag, 1.0), jnp.inf)
+    return jnp.min(s)
+
+
+def _tilt_room(model: VehicleParams, a_nom, d, tilt_max, iters: int = 12):
+    """Largest ``s`` in [0, 1] (bisection) with the tilt of ``a_nom + s d + g e_z`` at most ``tilt_max``.
+
+    The admissible accelerations form a convex cone, so the admissible ``s`` form an interval.
+    """
+    g_vec = model.g * jnp.asarray(E_Z, a_nom.dtype)
+    cos_max = jnp.cos(tilt_max)
+
+    def ok(s):
+        f = a_nom + s * d + g_vec
+        return f[2] >= cos_max * jnp.linalg.norm(f)
+
+    def bisect(_, lo_hi):
+        lo, hi = lo_hi
+        mid = 0.5 * (lo + hi)
+        return jnp.where(ok(mid), mid, lo), jnp.where(ok(mid), hi, mid)
+
+    one = jnp.ones((), a_nom.dtype)
+    lo, _ = jax.lax.fori_loop(0, iters, bisect, (0.0 * one, one))
+    return jnp.where(ok(one), one, jnp.where(ok(0.0 * one), lo, 0.0 * one))
+
+
+def _shaping_scale(model: VehicleParams, act: ActuatorParams, u_nom, du, a_p_nom, d_a_p, tilt_max):
+    """Largest ``s`` in [0, 1] such that ``u_nom + s du`` keeps every rotor thrust (thrust and
+    roll/pitch torque; yaw is the mixer's lowest priority) and both arm torques within bounds, and
+    the corrected desired acceleration ``a_p_nom + s d_a_p`` tilts at most ``tilt_max``."""
+    from .actuators import allocation_matrix
+
+    dt = u_nom.dtype
+    A_inv = jnp.linalg.inv(allocation_matrix(act).astype(dt))
+    f_lo, f_hi = thrust_bounds(model, act)
+    t_lo, t_hi = act.kf * act.omega_min**2, act.kf * act.omega_max**2
+    wrench = lambda u: A_inv @ jnp.concatenate([u[0:3], jnp.zeros(1, dt)])  # noqa: E731
+    s_rot = _linear_room(wrench(u_nom), wrench(du), t_lo, t_hi)
+    s_f = _linear_room(u_nom[0:1], du[0:1], f_lo, f_hi)
+    s_arm = _linear_room(u_nom[4:6], du[4:6], -act.tau_joint_max, act.tau_joint_max)
+    s_tilt = _tilt_room(model, a_p_nom, d_a_p, tilt_max)
+    return jnp.clip(jnp.minimum(jnp.minimum(s_rot, s_f), jnp.minimum(s_arm, s_tilt)), 0.0, 1.0)
+
+
+ControlFn = Callable[..., tuple]
+
+
+def make_controller(name: ControllerName | str, mode: SwingMode | str = SwingMode.NONE) -> ControlFn:
+    """``control(gains, model, act, ref, ff, q, q_dot) -> (u, ControlInfo)`` for a controller and mode.
+
+    ``pd`` takes no mode (``none`` only).
+    """
+    name, mode = ControllerName(name), SwingMode(mode)
+    if name is ControllerName.PD:
+        if mode is not SwingMode.NONE:
+            raise ValueError(f"mode: controller 'pd' has no swing compensation, got mode {mode.value!r}")
+        return pd_control
+    return _mcg_control(mode)
+
+
+def default_gains(name: ControllerName | str, k_coup: float = 1.0):
+    """Table 4 gains of a controller (plus our defaults for what Table 4 leaves open)."""
+    return pd_gains() if ControllerName(name) is ControllerName.PD else mcg_gains(k_coup)

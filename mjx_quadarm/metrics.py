@@ -1,0 +1,160 @@
+"""Per-rollout metrics accumulated inside the time loop (SPEC section 7).
+
+``init()`` gives the carry, ``update(carry, ...)`` folds in one time step (running sums and
+maxima only, so memory does not grow with the horizon), ``finalize(carry, ...)`` turns it into
+the result columns. All angles are reported in degrees.
+
+Definitions (our readings, also in ``docs/controllers.md``):
+
+- evaluation-window metrics (rms error, maxima) use samples with ``t0 <= t < t1``;
+- ``max_swing_all_deg``, ``tendon_stretch_max``, ``slack_fraction`` and the status use the whole run;
+- step ``settling_time_s``: from the step until the UAV position stays within 5 % of the step
+  size (distance to the target); ``overshoot_pct``: largest excursion past the target along the
+  step direction, in % of the step size; ``steady_state_error_cm``: mean distance over the
+  window's last 2 s;
+- accel_brake ``settling_time_s``: from the end of braking until the swing angle stays at or
+  under 5 % of its post-braking peak. The running "last time above 5 % of the peak so far" is
+  exactly the offline value, because the peak itself is above 5 % of itself;
+- never settled: ``settled = False`` and ``settling_time_s`` = the window length;
+- ``diverged``: a non-finite state or |roll| or |pitch| past 90 deg; the rollout is frozen from
+  then on (its metrics stop updating); ``left_domain``: Definition 1's domain left at some time.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .kinematics import swing_angle
+from .trajectories import STEP_FROM, STEP_TO, Scenario
+
+SETTLE_FRACTION = 0.05
+STEADY_STATE_TAIL = 2.0  # s
+DOMAIN_TILT = np.pi / 6
+DOMAIN_ALPHA2 = np.pi / 3
+DOMAIN_SWING = np.pi / 3
+DIVERGED_TILT = np.pi / 2
+
+
+class MetricsCarry(NamedTuple):
+    sse: jnp.ndarray  # sum of squared position errors in the window [m^2]
+    n_window: jnp.ndarray
+    max_swing: jnp.ndarray  # [rad], window
+    max_swing_all: jnp.ndarray  # [rad], whole run
+    max_att: jnp.ndarray  # (3,) max |roll|, |pitch|, |yaw| [rad], window
+    stretch_max: jnp.ndarray  # [m], whole run
+    n_slack: jnp.ndarray
+    n_steps: jnp.ndarray
+    diverged: jnp.ndarray
+    t_diverged: jnp.ndarray
+    left_domain: jnp.ndarray
+    t_left_domain: jnp.ndarray
+    last_unsettled: jnp.ndarray  # last window time outside the settling band [s]
+    peak: jnp.ndarray  # post-braking swing peak (accel_brake) [rad]
+    overshoot: jnp.ndarray  # max signed excursion past the step target along its direction [m]
+    ss_sum: jnp.ndarray  # sum of distances to the step target over the window's tail [m]
+    ss_n: jnp.ndarray
+
+
+def init(dtype=jnp.float32) -> MetricsCarry:
+    z = jnp.zeros((), dtype)
+    i = jnp.zeros((), jnp.int32)
+    f = jnp.zeros((), bool)
+    return MetricsCarry(z, i, z, z, jnp.zeros(3, dtype), z - jnp.inf, i, i, f, z + jnp.nan, f, z + jnp.nan,
+                        z - jnp.inf, z, z - jnp.inf, z, i)
+
+
+def is_diverged(q, qd):
+    finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(qd))
+    return ~finite | (jnp.abs(q[3]) > DIVERGED_TILT) | (jnp.abs(q[4]) > DIVERGED_TILT)
+
+
+def update(scenario: Scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp) -> MetricsCarry:
+    """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length)."""
+    t0, t1 = window
+    live = ~c.diverged
+    diverged_now = live & is_diverged(q, qd)
+    ok = live & ~diverged_now
+    in_win = ok & (t >= t0) & (t < t1)
+    q = jnp.where(jnp.isfinite(q), q, 0.0)
+    err = q[0:3] - p_ref
+    swing = swing_angle(q[8], q[9])
+    att = jnp.abs(q[3:6])
+    outside = (jnp.abs(q[3]) >= DOMAIN_TILT) | (jnp.abs(q[4]) >= DOMAIN_TILT) | (jnp.abs(q[7]) >= DOMAIN_ALPHA2) | (
+        swing >= DOMAIN_SWING)
+    left_now = ok & outside & ~c.left_domain
+    stretch = jnp.where(jnp.isfinite(cable_length), cable_length - lp, 0.0)
+
+    if scenario is Scenario.STEP:
+        target = jnp.asarray(STEP_TO, q.dtype)
+        step = target - jnp.asarray(STEP_FROM, q.dtype)
+        dist = jnp.linalg.norm(q[0:3] - target)
+        unsettled = dist > SETTLE_FRACTION * jnp.linalg.norm(step)
+        excursion = jnp.dot(q[0:3] - target, step / jnp.linalg.norm(step))
+        tail = in_win & (t >= t1 - STEADY_STATE_TAIL)
+        peak, overshoot = c.peak, jnp.where(in_win, jnp.maximum(c.overshoot, excursion), c.overshoot)
+        ss_sum, ss_n = c.ss_sum + jnp.where(tail, dist, 0.0), c.ss_n + tail.astype(jnp.int32)
+    elif scenario is Scenario.ACCEL_BRAKE:
+        peak = jnp.where(in_win, jnp.maximum(c.peak, swing), c.peak)
+        unsettled = swing > SETTLE_FRACTION * peak
+        overshoot, ss_sum, ss_n = c.overshoot, c.ss_sum, c.ss_n
+    else:
+        unsettled = jnp.zeros((), bool)
+        peak, overshoot, ss_sum, ss_n = c.peak, c.overshoot, c.ss_sum, c.ss_n
+
+    return MetricsCarry(
+        sse=c.sse + jnp.where(in_win, jnp.dot(err, err), 0.0),
+        n_window=c.n_window + in_win.astype(jnp.int32),
+        max_swing=jnp.where(in_win, jnp.maximum(c.max_swing, swing), c.max_swing),
+        max_swing_all=jnp.where(ok, jnp.maximum(c.max_swing_all, swing), c.max_swing_all),
+        max_att=jnp.where(in_win, jnp.maximum(c.max_att, att), c.max_att),
+        stretch_max=jnp.where(ok, jnp.maximum(c.stretch_max, stretch), c.stretch_max),
+        n_slack=c.n_slack + (ok & (stretch < -1e-6 * lp)).astype(jnp.int32),
+        n_steps=c.n_steps + ok.astype(jnp.int32),
+        diverged=c.diverged | diverged_now,
+        t_diverged=jnp.where(diverged_now, t, c.t_diverged),
+        left_domain=c.left_domain | left_now,
+        t_left_domain=jnp.where(left_now, t, c.t_left_domain),
+        last_unsettled=jnp.where(in_win & unsettled, t, c.last_unsettled),
+        peak=peak, overshoot=overshoot, ss_sum=ss_sum, ss_n=ss_n,
+    )
+
+
+def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
+    """Result columns (SPEC section 7) of one rollout from its final carry (NumPy scalars)."""
+    g = {k: np.asarray(v) for k, v in c._asdict().items()}
+    t0, t1 = (float(x) for x in window)
+    deg = np.degrees
+    out = {
+        "rms_error_m": float(np.sqrt(g["sse"] / g["n_window"])) if g["n_window"] > 0 else np.nan,
+        "max_swing_deg": float(deg(g["max_swing"])),
+        "max_swing_all_deg": float(deg(g["max_swing_all"])),
+        "max_roll_deg": float(deg(g["max_att"][0])),
+        "max_pitch_deg": float(deg(g["max_att"][1])),
+        "max_yaw_deg": float(deg(g["max_att"][2])),
+        "settling_time_s": np.nan,
+        "settled": None,
+        "overshoot_pct": np.nan,
+        "steady_state_error_cm": np.nan,
+        "tendon_stretch_max": float(g["stretch_max"]),
+        "slack_fraction": float(g["n_slack"] / max(int(g["n_steps"]), 1)),
+        "window_s": t1 - t0,
+    }
+    if scenario in (Scenario.STEP, Scenario.ACCEL_BRAKE):
+        last = float(g["last_unsettled"])
+        settled = bool(last < t1 - 1.5 * dt) and not bool(g["diverged"])
+        out["settled"] = settled
+        out["settling_time_s"] = (max(last + dt - t0, 0.0) if np.isfinite(last) else 0.0) if settled else t1 - t0
+    if scenario is Scenario.STEP:
+        size = float(np.linalg.norm(np.subtract(STEP_TO, STEP_FROM)))
+        out["overshoot_pct"] = float(max(float(g["overshoot"]), 0.0) / size * 100.0)
+        out["steady_state_error_cm"] = float(g["ss_sum"] / g["ss_n"] * 100.0) if g["ss_n"] > 0 else np.nan
+    if g["diverged"]:
+        out["status"], out["status_time_s"] = "diverged", float(g["t_diverged"])
+    elif g["left_domain"]:
+        out["status"], out["status_time_s"] = "left_domain", float(g["t_left_domain"])
+    else:
+        out["status"], out["status_time_s"] = "ok", np.nan
+    return out

@@ -1,0 +1,134 @@
+"""Closed-loop rollout of one vehicle: measure -> reference -> controller -> plant, in ``lax.scan``.
+
+``make_rollout`` fixes everything structural (plant, controller and mode, scenario, number of
+steps, whether to record a time series); the returned function is pure in its pytree
+arguments ``(plant_params, model, gains, scenario_params)``, so the sweep engine can ``vmap``
+it over any of their leaves.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import metrics
+from . import trajectories as traj
+from .attitude import desired_rotation, feedforward_rates
+from .controllers import AttitudeFF, ControllerName, make_controller
+from .measurement import cable_length, payload_position
+from .params import PlantParams, VehicleParams
+from .plant import Plant
+
+
+class Sample(NamedTuple):
+    """One recorded time-series sample (world frame, SI units)."""
+
+    t: jnp.ndarray
+    q: jnp.ndarray  # measured 10-DOF state
+    qd: jnp.ndarray
+    p_ref: jnp.ndarray
+    p_payload: jnp.ndarray
+    u: jnp.ndarray  # controller command
+    tau_joint: jnp.ndarray  # applied (lagged) arm torques
+    omega_rotor: jnp.ndarray
+    cable_length: jnp.ndarray
+    shaping: jnp.ndarray
+
+
+def n_steps_for(horizon_s: float, dt: float) -> int:
+    return int(math.ceil(round(horizon_s / dt, 6)))
+
+
+def initial_q(dtype=jnp.float32):
+    """Every scenario starts hovering at ``[0, 0.5, 0.98]`` with arm and cable vertical."""
+    return jnp.zeros(10, dtype).at[0:3].set(jnp.asarray(traj.P_INITIAL, dtype))
+
+
+def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_steps: int,
+                 record_every: int | None = None):
+    """Build ``rollout(plant_params, model, gains, sp) -> (MetricsCarry, samples | None)``.
+
+    ``record_every``: record a ``Sample`` every that many steps (``None``: no time series).
+    """
+    scenario = traj.Scenario(scenario)
+    control = make_controller(controller, mode)
+    needs_ff = ControllerName(controller) is ControllerName.MCG
+    if record_every is not None and n_steps % record_every:
+        raise ValueError(f"record_every={record_every} must divide n_steps={n_steps}")
+
+    def rollout(plant_params: PlantParams, model: VehicleParams, gains, sp: traj.ScenarioParams):
+        act = plant_params.actuator
+        dtype = jnp.zeros(()).dtype  # float32 unless the caller enabled x64
+        window = tuple(jnp.asarray(w, dtype) for w in traj.window(scenario, sp))
+        lp_true = plant_params.vehicle.lp
+        g_vec = model.g * jnp.array([0.0, 0.0, 1.0], dtype)
+
+        def attitude_ff(t):
+            if not needs_ff:
+                z = jnp.zeros(3, dtype)
+                return AttitudeFF(z, z)
+
+            def R_d_of_t(tt):
+                r = traj.reference(scenario, sp, tt)
+                return desired_rotation(r.a + g_vec, r.yaw)
+
+            return AttitudeFF(*feedforward_rates(R_d_of_t, t))
+
+        def step(carry, k):
+            state, mc = carry
+            t = k.astype(dtype) * act.dt
+            q, qd = plant.measure(plant_params, state)
+            ref = traj.reference(scenario, sp, t)
+            u, info = control(gains, model, act, ref, attitude_ff(t), q, qd)
+            length = cable_length(plant.kind, plant_params.vehicle, state.data.qpos)
+            mc = metrics.update(scenario, mc, t, window, q, qd, ref.p, length, lp_true)
+            new_state = plant.step(plant_params, state, u)
+            new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(mc.diverged, a, b), state, new_state)
+            sample = Sample(t, q, qd, ref.p, payload_position(plant.kind, plant_params.vehicle, state.data.qpos),
+                            u, state.tau_joint, state.omega_rotor, length, info.shaping)
+            return (new_state, mc), sample
+
+        state0 = plant.init(plant_params, initial_q(dtype))
+        carry = (state0, metrics.init(dtype))
+        if record_every is None:
+            (_, mc), _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry, jnp.arange(n_steps))
+            return mc, None
+
+        def chunk(c, k0):
+            c, samples = jax.lax.scan(step, c, k0 + jnp.arange(record_every))
+            return c, jax.tree_util.tree_map(lambda x: x[0], samples)
+
+        (_, mc), samples = jax.lax.scan(chunk, carry, record_every * jnp.arange(n_steps // record_every))
+        return mc, samples
+
+    return rollout
+
+
+def stack_trees(trees):
+    """Stack a list of identically structured pytrees along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def index_tree(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def run_batch(plant: Plant, controller: str, mode: str, scenario: str, plant_params: list, models: list,
+              gains: list, scenario_params: list, n_steps: int | None = None) -> list[dict]:
+    """Roll out a batch of vehicles in one ``vmap`` and return one metrics dict per vehicle.
+
+    The lists hold one pytree per vehicle; ``n_steps`` defaults to the longest horizon.
+    """
+    scenario = traj.Scenario(scenario)
+    if n_steps is None:
+        n_steps = max(n_steps_for(traj.horizon(scenario, sp), float(pp.actuator.dt))
+                      for sp, pp in zip(scenario_params, plant_params))
+    roll = make_rollout(plant, controller, mode, scenario, n_steps)
+    batched = jax.jit(jax.vmap(lambda pp, m, g, sp: roll(pp, m, g, sp)[0]))
+    mc = batched(stack_trees(plant_params), stack_trees(models), stack_trees(gains), stack_trees(scenario_params))
+    mc = jax.device_get(mc)
+    return [metrics.finalize(scenario, index_tree(mc, i), traj.window(scenario, sp), float(pp.actuator.dt))
+            for i, (sp, pp) in enumerate(zip(scenario_params, plant_params))]

@@ -1,0 +1,120 @@
+"""One closed-loop run with its metrics row, decimated time series and figure (``quadarm run``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from . import trajectories as traj
+from .controllers import ControllerName, SwingMode, default_gains
+from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_atomic
+from .mjcf import PlantKind
+from .params import nominal_params, thrust_bounds
+
+RECORD_EVERY = 10  # steps between time-series samples (100 Hz at dt = 1 ms)
+
+
+def _choice(field: str, value, enum):
+    try:
+        return enum(value)
+    except ValueError:
+        raise ValueError(f"{field}: unknown value {value!r}; choose from {', '.join(e.value for e in enum)}") from None
+
+
+def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, plant):
+    """Validate user inputs; raise ``ValueError`` naming the first bad field."""
+    scenario = _choice("scenario", scenario, traj.Scenario)
+    controller = _choice("controller", controller, ControllerName)
+    mode = _choice("mode", mode, SwingMode)
+    plant = _choice("plant", plant, PlantKind)
+    if controller is ControllerName.PD and mode is not SwingMode.NONE:
+        raise ValueError(f"mode: controller 'pd' has no swing compensation, got {mode.value!r}")
+    for name, val in (("k-coup", k_coup), ("mass", mass), ("length", length)):
+        if not np.isfinite(val):
+            raise ValueError(f"{name}: must be a finite number, got {val}")
+    if not 0.0 <= k_coup <= 1.0:
+        raise ValueError(f"k-coup: must be in [0, 1], got {k_coup}")
+    if mass <= 0:
+        raise ValueError(f"mass: payload mass must be positive, got {mass} kg")
+    if length <= 0:
+        raise ValueError(f"length: cable length must be positive, got {length} m")
+    p = nominal_params(mass, length)
+    f_hi = float(thrust_bounds(p.vehicle, p.actuator)[1])
+    if p.vehicle.m_total * p.vehicle.g >= f_hi:
+        raise ValueError(f"mass: {mass} kg payload is too heavy to hover with at most {f_hi:.1f} N of thrust")
+    if speed is not None and (not np.isfinite(speed) or speed <= 0):
+        raise ValueError(f"speed: must be a positive number, got {speed} m/s")
+    return scenario, controller, mode, plant
+
+
+def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0, mass: float = 0.24,
+        length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
+        seed: int = 0, plot: bool = True):
+    """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
+
+    Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
+    (100 Hz) and ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
+    (``trajectories.default_speed``). ``k_coup`` has no effect in mode ``none``.
+    """
+    import jax
+    import pandas as pd
+
+    from .plant import Plant
+    from .rollout import make_rollout, n_steps_for
+
+    scenario, controller, mode, plant_kind = check_run_inputs(scenario, controller, mode, k_coup, mass, length,
+                                                              speed, plant)
+    t_start = time.perf_counter()
+    params = nominal_params(mass, length)
+    sp = traj.make_params(scenario, speed)
+    gains = default_gains(controller, k_coup)
+    n = n_steps_for(traj.horizon(scenario, sp), params.actuator.dt)
+    n += (-n) % RECORD_EVERY
+    plant_obj = Plant(plant_kind, params)
+    roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY))
+    mc, samples = jax.device_get(roll(params, params.vehicle, gains, sp))
+    row = metrics.finalize(scenario, mc, traj.window(scenario, sp), params.actuator.dt)
+    inputs = {
+        "scenario": scenario.value, "controller": controller.value, "mode": mode.value,
+        "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
+        "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": "nominal",
+        "n_steps": int(n),
+    }
+    ts = timeseries_frame(samples)
+    wall = time.perf_counter() - t_start
+    full = {**inputs, **true_param_columns(params), **row, **provenance(inputs, wall)}
+    if out is not None:
+        out = Path(out)
+        write_parquet_atomic(pd.DataFrame([full]), out / "metrics.parquet")
+        write_parquet_atomic(ts, out / "timeseries.parquet")
+        if plot:
+            from .plotting import plot_run
+
+            title = (f"{scenario.value}: {controller.value}/{mode.value}, k_coup={k_coup:g}, m_p={mass:g} kg, "
+                     f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind.value} plant — status {row['status']}")
+            plot_run(ts, title, out / "run.png")
+    return full, ts
+
+
+def timeseries_frame(samples):
+    """Decimated samples (``rollout.Sample`` of stacked arrays) as a flat DataFrame."""
+    import pandas as pd
+
+    from .kinematics import swing_angle
+
+    q, qd = np.asarray(samples.q), np.asarray(samples.qd)
+    cols = {"t": np.asarray(samples.t)}
+    cols.update({k: q[:, i] for i, k in enumerate(Q_NAMES)})
+    cols.update({f"{k}_dot": qd[:, i] for i, k in enumerate(Q_NAMES)})
+    cols.update({f"{a}_ref": np.asarray(samples.p_ref)[:, i] for i, a in enumerate("xyz")})
+    cols.update({f"{a}_payload": np.asarray(samples.p_payload)[:, i] for i, a in enumerate("xyz")})
+    cols.update({k: np.asarray(samples.u)[:, i] for i, k in enumerate(U_NAMES)})
+    cols.update({f"tau_a{i + 1}_applied": np.asarray(samples.tau_joint)[:, i] for i in range(2)})
+    cols.update({f"omega_rotor{i}": np.asarray(samples.omega_rotor)[:, i] for i in range(4)})
+    cols["cable_length"] = np.asarray(samples.cable_length)
+    cols["swing_shaping"] = np.asarray(samples.shaping)
+    cols["swing_deg"] = np.degrees(np.asarray(swing_angle(q[:, 8], q[:, 9])))
+    return pd.DataFrame(cols)

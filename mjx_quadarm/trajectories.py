@@ -1,0 +1,249 @@
+"""Reference trajectories of the paper's experiments (Section 6; SPEC section 6).
+
+A scenario is chosen when the rollout is built (``Scenario``, a ``(str, Enum)``); its numbers
+(speed, acceleration) are pytree leaves of ``ScenarioParams`` so one compiled rollout serves a
+whole batch of speeds. ``reference(scenario, sp, t)`` gives the desired UAV position, velocity
+and acceleration (world frame) and yaw at time ``t``; ``window`` the evaluation interval;
+``horizon`` the duration to simulate.
+
+Every scenario but ``step`` starts with a 3-s cubic transition from ``[0, 0.5, 0.98]`` to its
+start point and a 1-s hover, so the scenario proper starts at ``T_PREFIX = 4 s``. ``step`` is
+its own prefix: the same 3-s transition to ``[0, 0.5, 2]``, hover, and the step at 5 s.
+The constant-speed scenarios start at full speed at 4 s (velocity reference jumps, position
+is continuous), as the paper's do.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .params import G_WORLD
+
+T_TRANSITION = 3.0
+T_PREFIX = 4.0
+P_INITIAL = (0.0, 0.5, 0.98)
+
+STEP_FROM = (0.0, 0.5, 2.0)
+STEP_TO = (1.0, 1.5, 3.0)
+STEP_TIME = 5.0
+STEP_WINDOW = 20.0
+
+FIG8_START = (0.0, 0.0, 3.0)
+SQUARE_SIDE, SQUARE_RADIUS, SQUARE_Z = 3.0, 0.5, 3.0
+SQUARE_LOOP_TIME = 30.0
+ACCEL_START = (0.0, 0.0, 3.0)
+ACCEL_CRUISE = 2.0
+ACCEL_WINDOW = 60.0
+
+
+class Scenario(str, Enum):
+    STEP = "step"
+    FIGURE8 = "figure8"
+    SQUARE = "square"
+    ACCEL_BRAKE = "accel_brake"
+
+
+class ScenarioParams(NamedTuple):
+    """Numbers of a scenario.
+
+    Attributes:
+      speed: path speed [m/s] (figure8, square), or cruise speed (accel_brake); unused by step.
+      accel: acceleration and braking magnitude [m/s^2] (accel_brake only).
+    """
+
+    speed: float
+    accel: float
+
+
+class Reference(NamedTuple):
+    p: jnp.ndarray  # desired UAV position, world [m]
+    v: jnp.ndarray  # [m/s]
+    a: jnp.ndarray  # [m/s^2]
+    yaw: jnp.ndarray  # [rad]
+
+
+def default_accel(speed) -> float:
+    """accel_brake acceleration: 0.3 g up to 3 m/s, 0.5 g from 5 m/s, linear between (SPEC section 6)."""
+    frac = np.clip((np.asarray(speed, dtype=float) - 3.0) / 2.0, 0.0, 1.0)
+    return float((0.3 + 0.2 * frac) * G_WORLD)
+
+
+def square_perimeter() -> float:
+    return 4 * (SQUARE_SIDE - 2 * SQUARE_RADIUS) + 2 * np.pi * SQUARE_RADIUS
+
+
+def default_speed(scenario: Scenario | str) -> float:
+    """Speed used when a run gives none: 1.5 m/s (figure8), one loop in 30 s (square), 3 m/s (accel_brake)."""
+    scenario = Scenario(scenario)
+    return {Scenario.STEP: 0.0, Scenario.FIGURE8: 1.5, Scenario.SQUARE: square_perimeter() / SQUARE_LOOP_TIME,
+            Scenario.ACCEL_BRAKE: 3.0}[scenario]
+
+
+def make_params(scenario: Scenario | str, speed: float | None = None, accel: float | None = None) -> ScenarioParams:
+    speed = default_speed(scenario) if speed is None else float(speed)
+    accel = default_accel(speed) if accel is None else float(accel)
+    return ScenarioParams(speed=speed, accel=accel)
+
+
+# ---------------------------------------------------------------------------- figure-8 geometry
+def _fig8(th):
+    return jnp.stack([2.0 * jnp.sin(2 * th), 4.0 * jnp.sin(th), 3.0 + 0.3 * jnp.sin(th)])
+
+
+def _fig8_arclength_table(n: int = 4096):
+    """Arc length ``s(theta)`` over one period (theta in [0, 2 pi]), by Simpson's rule (NumPy, once)."""
+    th = np.linspace(0.0, 2 * np.pi, 16 * n + 1)
+    dp = np.stack([4.0 * np.cos(2 * th), 4.0 * np.cos(th), 0.3 * np.cos(th)])
+    speed = np.linalg.norm(dp, axis=0)
+    seg = (th[2::2] - th[:-2:2]) / 6 * (speed[:-2:2] + 4 * speed[1::2] + speed[2::2])
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    return th[::2], s
+
+
+_FIG8_TH, _FIG8_S = _fig8_arclength_table()
+FIG8_LENGTH = float(_FIG8_S[-1])
+
+
+@jax.custom_jvp
+def _fig8_theta(s):
+    """Curve parameter at arc length ``s`` in [0, L]: table look-up, with the exact derivative
+    ``d theta / d s = 1 / |p'(theta)|`` (so nested jvps give exact jerk and snap)."""
+    return jnp.interp(s, jnp.asarray(_FIG8_S, dtype=s.dtype), jnp.asarray(_FIG8_TH, dtype=s.dtype))
+
+
+@_fig8_theta.defjvp
+def _fig8_theta_jvp(primals, tangents):
+    th = _fig8_theta(primals[0])
+    return th, tangents[0] / jnp.linalg.norm(jax.jacfwd(_fig8)(th))
+
+
+def _fig8_at_arclength(s):
+    """Position on the figure-8 at arc length ``s`` (periodic), with its derivatives d/ds."""
+    s = jnp.mod(s, FIG8_LENGTH)
+    th = _fig8_theta(s)
+    d1 = jax.jacfwd(_fig8)(th)
+    d2 = jax.jacfwd(jax.jacfwd(_fig8))(th)
+    n1 = jnp.linalg.norm(d1)
+    th_s = 1.0 / n1  # d theta / d s
+    th_ss = -jnp.dot(d1, d2) / n1**4
+    return _fig8(th), d1 * th_s, d2 * th_s**2 + d1 * th_ss
+
+
+# ---------------------------------------------------------------------------- square geometry
+def _square_at_arclength(s):
+    """Rounded square in the plane z = 3 starting at (0, 0) heading +x, counter-clockwise."""
+    a, r = SQUARE_SIDE, SQUARE_RADIUS
+    straight = a - 2 * r
+    arc = 0.5 * np.pi * r
+    side = straight + arc
+    s = jnp.mod(s, 4 * side)
+    k = jnp.floor(s / side)
+    u = s - k * side  # along the current side: first half-straight ... see below
+    # one side (before rotation): straight from (-straight/2, 0) to (straight/2, 0), then a
+    # quarter arc about (straight/2, r). Start the loop at the middle of side 0.
+    u = u + 0.5 * straight
+    wrap = u >= side
+    k = jnp.where(wrap, k + 1, k)
+    u = jnp.where(wrap, u - side, u)
+    on_arc = u > straight
+    phi = (u - straight) / r
+    x0 = u - 0.5 * straight
+    p_loc = jnp.where(on_arc, jnp.stack([0.5 * straight + r * jnp.sin(phi), r - r * jnp.cos(phi)]),
+                      jnp.stack([x0, jnp.zeros_like(x0)]))
+    t_loc = jnp.where(on_arc, jnp.stack([jnp.cos(phi), jnp.sin(phi)]), jnp.stack([jnp.ones_like(x0), jnp.zeros_like(x0)]))
+    n_loc = jnp.where(on_arc, jnp.stack([-jnp.sin(phi), jnp.cos(phi)]) / r, jnp.zeros(2, dtype=s.dtype))
+    # side k is side 0 rotated by k * 90 deg about the square's centre (0, a/2)
+    ang = 0.5 * np.pi * k
+    c, sn = jnp.cos(ang), jnp.sin(ang)
+    rot = jnp.stack([jnp.stack([c, -sn]), jnp.stack([sn, c])])
+    centre = jnp.array([0.0, 0.5 * a], dtype=s.dtype)
+    p = centre + rot @ (p_loc - jnp.array([0.0, 0.5 * a], dtype=s.dtype))
+    z = jnp.zeros((), dtype=s.dtype)
+    return (jnp.concatenate([p, jnp.stack([z + SQUARE_Z])]), jnp.concatenate([rot @ t_loc, z[None]]),
+            jnp.concatenate([rot @ n_loc, z[None]]))
+
+
+# ---------------------------------------------------------------------------- helpers
+def _cubic(p_a, p_b, t, duration):
+    """Cubic blend ``p_a -> p_b`` with zero end velocities over ``duration``; held after."""
+    tau = jnp.clip(t / duration, 0.0, 1.0)
+    inside = (t >= 0) & (t <= duration)
+    d = p_b - p_a
+    p = p_a + d * (3 * tau**2 - 2 * tau**3)
+    v = jnp.where(inside, d * (6 * tau - 6 * tau**2) / duration, 0.0)
+    a = jnp.where(inside, d * (6 - 12 * tau) / duration**2, 0.0)
+    return p, v, a
+
+
+def _const(x, dtype):
+    return jnp.asarray(np.asarray(x, dtype=float), dtype=dtype)
+
+
+def start_point(scenario: Scenario | str):
+    scenario = Scenario(scenario)
+    return {Scenario.STEP: STEP_FROM, Scenario.FIGURE8: FIG8_START, Scenario.SQUARE: (0.0, 0.0, SQUARE_Z),
+            Scenario.ACCEL_BRAKE: ACCEL_START}[scenario]
+
+
+def accel_times(sp: ScenarioParams):
+    """(end of acceleration, start of braking, end of braking) [s] of accel_brake."""
+    t_acc = sp.speed / sp.accel
+    return T_PREFIX + t_acc, T_PREFIX + t_acc + ACCEL_CRUISE, T_PREFIX + 2 * t_acc + ACCEL_CRUISE
+
+
+def reference(scenario: Scenario | str, sp: ScenarioParams, t) -> Reference:
+    """Desired UAV position, velocity, acceleration and yaw (0) at time ``t`` [s]."""
+    scenario = Scenario(scenario)
+    t = jnp.asarray(t)
+    dt = t.dtype
+    p_a = _const(P_INITIAL, dt)
+    p_s = _const(start_point(scenario), dt)
+    p0, v0, a0 = _cubic(p_a, p_s, t, T_TRANSITION)
+    yaw = jnp.zeros((), dt)
+    if scenario is Scenario.STEP:
+        p = jnp.where(t >= STEP_TIME, _const(STEP_TO, dt), p0)
+        return Reference(p, v0, a0, yaw)
+    tau = t - T_PREFIX
+    after = tau >= 0
+    if scenario is Scenario.FIGURE8:
+        pp, dp, ddp = _fig8_at_arclength(sp.speed * jnp.maximum(tau, 0.0))
+        p1, v1, a1 = pp, dp * sp.speed, ddp * sp.speed**2
+    elif scenario is Scenario.SQUARE:
+        pp, dp, ddp = _square_at_arclength(sp.speed * jnp.maximum(tau, 0.0))
+        p1, v1, a1 = pp, dp * sp.speed, ddp * sp.speed**2
+    else:
+        t1, t2, t3 = accel_times(sp)
+        acc, v_max = sp.accel, sp.speed
+        x_acc = 0.5 * acc * (t1 - T_PREFIX) ** 2
+        ex = _const((1.0, 0.0, 0.0), dt)
+        x = jnp.where(t < t1, 0.5 * acc * tau**2,
+                      jnp.where(t < t2, x_acc + v_max * (t - t1),
+                                jnp.where(t < t3, x_acc + v_max * ACCEL_CRUISE + v_max * (t - t2) - 0.5 * acc * (t - t2) ** 2,
+                                          2 * x_acc + v_max * ACCEL_CRUISE)))
+        vx = jnp.where(t < t1, acc * tau, jnp.where(t < t2, v_max, jnp.where(t < t3, v_max - acc * (t - t2), 0.0)))
+        ax = jnp.where(t < t1, acc, jnp.where(t < t2, 0.0, jnp.where(t < t3, -acc, 0.0)))
+        p1, v1, a1 = p_s + x * ex, vx * ex, ax * ex
+    return Reference(jnp.where(after, p1, p0), jnp.where(after, v1, v0), jnp.where(after, a1, a0), yaw)
+
+
+def window(scenario: Scenario | str, sp: ScenarioParams):
+    """Evaluation window ``(t_start, t_end)`` [s] (SPEC section 6)."""
+    scenario = Scenario(scenario)
+    if scenario is Scenario.STEP:
+        return STEP_TIME, STEP_TIME + STEP_WINDOW
+    if scenario is Scenario.FIGURE8:
+        return T_PREFIX, T_PREFIX + FIG8_LENGTH / sp.speed
+    if scenario is Scenario.SQUARE:
+        return T_PREFIX, T_PREFIX + square_perimeter() / sp.speed
+    t3 = accel_times(sp)[2]
+    return t3, t3 + ACCEL_WINDOW
+
+
+def horizon(scenario: Scenario | str, sp: ScenarioParams) -> float:
+    """Simulated duration [s]: the end of the evaluation window."""
+    return float(window(scenario, sp)[1])

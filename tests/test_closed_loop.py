@@ -1,0 +1,96 @@
+"""Closed-loop rollouts: no divergence in batches, cable fidelity, gradients, divergence isolation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_quadarm import controllers as C
+from mjx_quadarm import metrics
+from mjx_quadarm import trajectories as T
+from mjx_quadarm.params import nominal_params
+from mjx_quadarm.plant import Plant
+from mjx_quadarm.rollout import make_rollout, run_batch
+
+TABLE8_PAIRS = [(m, l) for m in (0.10, 0.24, 0.50) for l in (0.50, 1.15, 2.00)]
+TABLE9_ROWS = [(0.24, 1.15, 3.0), (0.50, 1.15, 3.0), (0.24, 2.00, 3.0), (0.24, 2.00, 5.0), (0.50, 2.00, 3.0),
+               (0.50, 2.00, 5.0)]
+CONTROLLERS = [("pd", "none"), ("mcg", "none"), ("mcg", "arm"), ("mcg", "uav"), ("mcg", "coop")]
+
+
+@pytest.fixture(scope="module")
+def tendon_plant():
+    return Plant("tendon")
+
+
+def _batch(plant, controller, mode, scenario, rows, n_steps=None):
+    pps = [nominal_params(m, l) for m, l, _ in rows]
+    return run_batch(plant, controller, mode, scenario, pps, [p.vehicle for p in pps],
+                     [C.default_gains(controller)] * len(rows), [T.make_params(scenario, s) for *_, s in rows], n_steps)
+
+
+def _assert_healthy(rows, results):
+    for (m, l, s), r in zip(rows, results):
+        assert r["status"] != "diverged", ((m, l, s), r)
+        assert r["tendon_stretch_max"] < 0.01 * l, ((m, l, s), r["tendon_stretch_max"])
+
+
+@pytest.mark.parametrize("controller,mode", CONTROLLERS)
+def test_figure8_extremes_do_not_diverge(tendon_plant, controller, mode):
+    """CI-sized: the hardest Table 8 corners at 1.5 m/s, the first 9 s (entry transient, first half loop)."""
+    rows = [(0.10, 0.50, 1.5), (0.50, 2.00, 1.5), (0.24, 1.15, 1.5)]
+    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows, n_steps=9000))
+
+
+@pytest.mark.parametrize("controller,mode", [("pd", "none"), ("mcg", "coop")])
+def test_accel_brake_5ms_through_braking(tendon_plant, controller, mode):
+    rows = [(0.24, 2.00, 5.0), (0.50, 2.00, 5.0)]
+    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "accel_brake", rows, n_steps=12000))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller,mode", CONTROLLERS)
+def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
+    """Issue acceptance: figure8 at 1.0/1.25/1.5 m/s for all nine pairs and accel_brake (Table 9 rows)."""
+    rows = [(m, l, s) for m, l in TABLE8_PAIRS for s in (1.0, 1.25, 1.5)]
+    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows))
+    _assert_healthy(TABLE9_ROWS, _batch(tendon_plant, controller, mode, "accel_brake", TABLE9_ROWS))
+
+
+def test_gradient_of_metric_wrt_gains_is_finite():
+    """d(sum of squared error + swing) / d(gains) through a 1-s rigid-plant rollout."""
+    p = nominal_params()
+    plant = Plant("rigid", p)
+    roll = make_rollout(plant, "mcg", "coop", "figure8", n_steps=1000)
+    sp = T.ScenarioParams(speed=jnp.float32(1.5), accel=jnp.float32(3.0))
+
+    def loss(g):
+        mc, _ = roll(p, p.vehicle, g, sp)
+        return mc.sse + mc.max_swing + jnp.sum(mc.max_att)
+
+    g0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), C.mcg_gains(k_coup=0.5))
+    grads = jax.jit(jax.grad(loss))(g0)
+    flat = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(grads)])
+    assert np.all(np.isfinite(flat))
+    assert np.any(flat != 0)
+
+
+def test_forced_divergence_is_marked_and_isolated(tendon_plant):
+    """A vehicle with destabilizing gains diverges inside a batch; its neighbours equal their single runs."""
+    n = 3000
+    p = nominal_params()
+    good = C.pd_gains()
+    bad = good._replace(kp_att=-20.0 * good.kp_att)
+    sp = T.make_params("step")
+    roll = make_rollout(tendon_plant, "pd", "none", "step", n)
+    batch = jax.jit(jax.vmap(lambda g: roll(p, p.vehicle, g, sp)[0]))
+    from mjx_quadarm.rollout import stack_trees, index_tree
+
+    mc = jax.device_get(batch(stack_trees([good, bad, good])))
+    single = jax.device_get(jax.jit(lambda g: roll(p, p.vehicle, g, sp)[0])(good))
+    res = [metrics.finalize(T.Scenario.STEP, index_tree(mc, i), T.window("step", sp), 1e-3) for i in range(3)]
+    assert res[1]["status"] == "diverged" and np.isfinite(res[1]["status_time_s"])
+    for i in (0, 2):
+        assert res[i]["status"] != "diverged"
+        for a, b in zip(jax.tree_util.tree_leaves(index_tree(mc, i)), jax.tree_util.tree_leaves(single)):
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5, atol=1e-6)

@@ -1,0 +1,128 @@
+"""Controller pieces (SPEC section 5)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_quadarm import controllers as C
+from mjx_quadarm import dynamics as dyn
+from mjx_quadarm import kinematics as kin
+from mjx_quadarm import trajectories as T
+from mjx_quadarm.attitude import attitude_errors, desired_rotation
+from mjx_quadarm.params import nominal_params
+from mjx_quadarm.validation import random_states
+
+
+def test_attitude_command_reproduces_thrust_direction_and_yaw(x64):
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        f = rng.normal(size=3) * np.array([3, 3, 1]) + np.array([0, 0, 9.81])
+        yaw = rng.uniform(-np.pi, np.pi)
+        R = desired_rotation(jnp.asarray(f), jnp.asarray(yaw))
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(jnp.linalg.det(R), 1.0, atol=1e-12)
+        np.testing.assert_allclose(R[:, 2], f / np.linalg.norm(f), atol=1e-12)
+        np.testing.assert_allclose(kin.euler_from_R(R)[2], yaw, atol=1e-12)
+
+
+def test_so3_error_zero_at_target_and_antisymmetric(x64):
+    q = random_states(10, seed=11)[0]
+    for a, b in zip(q[:-1], q[1:]):
+        R1, R2 = kin.R_world_body(jnp.asarray(a[3:6])), kin.R_world_body(jnp.asarray(b[3:6]))
+        w = jnp.asarray(b[0:3])
+        e_same, ew_same, _ = attitude_errors(R1, R1, w, w)
+        np.testing.assert_allclose(e_same, 0.0, atol=1e-12)
+        np.testing.assert_allclose(ew_same, 0.0, atol=1e-12)
+        e12 = attitude_errors(R1, R2, w, w)[0]
+        e21 = attitude_errors(R2, R1, w, w)[0]
+        np.testing.assert_allclose(e12, -e21, atol=1e-12)
+        assert np.linalg.norm(e12) > 0
+
+
+def _random_blocks(seed):
+    v = nominal_params().vehicle
+    q, qd = (jnp.asarray(a[0]) for a in random_states(1, seed=seed))
+    M = dyn.mass_matrix(v, q)
+    return M[8:, :8], M[8:, 8:]
+
+
+def test_wls_matches_closed_form_primal(x64):
+    rng = np.random.default_rng(3)
+    for seed in range(10):
+        M_ua, M_uu = _random_blocks(seed)
+        e = jnp.asarray(rng.normal(size=2))
+        cols = jnp.ones(8)
+        eps_rel = 1e-3
+        delta = C.wls_correction(M_ua, M_uu, e, cols, eps_rel)
+        # primal normal equations of eq. 30: (M_ua^T W M_ua + eps I) d = M_ua^T W e
+        W = jnp.linalg.inv(M_uu)
+        L = jnp.linalg.cholesky(W)
+        A = L.T @ M_ua
+        eps = eps_rel * 0.5 * jnp.trace(A @ A.T)
+        d_ref = jnp.linalg.solve(M_ua.T @ W @ M_ua + eps * jnp.eye(8), M_ua.T @ W @ e)
+        np.testing.assert_allclose(delta, d_ref, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode,zero", [("arm", slice(0, 6)), ("uav", slice(6, 8))])
+def test_modes_leave_other_accelerations_untouched(mode, zero, x64):
+    rng = np.random.default_rng(4)
+    M_ua, M_uu = _random_blocks(5)
+    e = jnp.asarray(rng.normal(size=2))
+    delta = C.wls_correction(M_ua, M_uu, e, jnp.asarray(C.MODE_COLUMNS[C.SwingMode(mode)]), 1e-3)
+    assert np.all(np.asarray(delta)[zero] == 0.0)
+    assert np.linalg.norm(np.delete(np.asarray(delta), np.arange(10)[zero])) > 0
+
+
+def test_pseudoinverse_drops_small_singular_values(x64):
+    rng = np.random.default_rng(6)
+    U, _ = np.linalg.qr(rng.normal(size=(8, 8)))
+    V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    S = np.array([2.0, 1.0, 0.5, 0.1, 1.5e-3, 1e-4])
+    B = U[:, :6] @ np.diag(S) @ V.T
+    Bp = np.asarray(C.regularized_pinv(jnp.asarray(B), 1e-3))
+    sv = np.sort(np.linalg.svd(Bp, compute_uv=False))[::-1]
+    kept = S[S > 1e-3 * S[0]]
+    np.testing.assert_allclose(sv[: len(kept)], np.sort(1.0 / kept)[::-1], rtol=1e-8)
+    np.testing.assert_allclose(sv[len(kept):], 0.0, atol=1e-8)
+
+
+def _controller_inputs(seed=12):
+    p = nominal_params()
+    q, qd = (jnp.asarray(a[0]) for a in random_states(1, seed=seed, rate_scale=0.3))
+    sp = T.make_params("figure8", 1.5)
+    ref = T.reference("figure8", sp, jnp.asarray(7.3))
+    ff = C.AttitudeFF(jnp.zeros(3), jnp.zeros(3))
+    return p, q, qd, ref, ff
+
+
+@pytest.mark.parametrize("mode", ["arm", "uav", "coop"])
+def test_k_coup_zero_equals_no_compensation(mode, x64):
+    p, q, qd, ref, ff = _controller_inputs()
+    u0, _ = C.make_controller("mcg", "none")(C.mcg_gains(), p.vehicle, p.actuator, ref, ff, q, qd)
+    u_m, info = C.make_controller("mcg", mode)(C.mcg_gains(k_coup=0.0), p.vehicle, p.actuator, ref, ff, q, qd)
+    np.testing.assert_allclose(u_m, u0, atol=1e-12)
+    assert float(info.delta_norm) == 0.0
+    u_1, info1 = C.make_controller("mcg", mode)(C.mcg_gains(k_coup=1.0), p.vehicle, p.actuator, ref, ff, q, qd)
+    assert float(info1.delta_norm) > 0.0
+
+
+def test_mcg_realizes_a_feasible_command_exactly(x64):
+    """Feedback linearization: when the commanded accelerations are realizable (a vertical climb with
+    the cable vertical), the model's accelerations under the MCG command are exactly the commanded."""
+    p = nominal_params()
+    q = jnp.zeros(10).at[2].set(3.0)
+    qd = jnp.zeros(10).at[2].set(0.1)
+    ref = T.Reference(jnp.array([0.0, 0.0, 3.5]), jnp.zeros(3), jnp.array([0.0, 0.0, 0.3]), jnp.asarray(0.0))
+    ff = C.AttitudeFF(jnp.zeros(3), jnp.zeros(3))
+    g = C.mcg_gains()
+    for mode in ("none", "coop"):
+        u, _ = C.make_controller("mcg", mode)(g, p.vehicle, p.actuator, ref, ff, q, qd)
+        qdd = dyn.forward_dynamics(p.vehicle, q, qd, u)
+        a_z = 0.3 + g.kd_pos[2] * (0.0 - 0.1) + g.kp_pos[2] * 0.5
+        np.testing.assert_allclose(qdd, jnp.zeros(10).at[2].set(a_z), atol=1e-9)
+
+
+def test_pd_rejects_swing_modes():
+    with pytest.raises(ValueError, match="mode"):
+        C.make_controller("pd", "coop")
