@@ -257,7 +257,7 @@ def _mcg_control(mode: SwingMode):
         a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
         u_full = mcg_law(a_full)
         s = _shaping_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max)
-        return u_nom + s * (u_full - u_nom), ControlInfo(jnp.linalg.norm(delta), s, R_d_full)
+        return u_nom + s * (u_full - u_nom), ControlInfo(_safe_norm(delta), s, R_d_full)
 
     return control
 
@@ -290,6 +290,13 @@ def _tilt_room(model: VehicleParams, a_nom, d, tilt_max, iters: int = 12):
     one = jnp.ones((), a_nom.dtype)
     lo, _ = jax.lax.fori_loop(0, iters, bisect, (0.0 * one, one))
     return jnp.where(ok(one), one, jnp.where(ok(0.0 * one), lo, 0.0 * one))
+
+
+def _safe_norm(x):
+    """Euclidean norm with a zero (not NaN) derivative at the origin."""
+    n2 = jnp.sum(x * x)
+    pos = n2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
 
 
 def _shaping_scale(model: VehicleParams, act: ActuatorParams, u_nom, du, a_p_nom, d_a_p, tilt_max):

@@ -40,6 +40,7 @@ DIVERGED_TILT = np.pi / 2
 
 class MetricsCarry(NamedTuple):
     sse: jnp.ndarray  # sum of squared position errors in the window [m^2]
+    ssq_swing: jnp.ndarray  # sum of squared swing angles in the window [rad^2] (smooth, for tuning)
     n_window: jnp.ndarray
     max_swing: jnp.ndarray  # [rad], window
     max_swing_all: jnp.ndarray  # [rad], whole run
@@ -62,7 +63,7 @@ def init(dtype=jnp.float32) -> MetricsCarry:
     z = jnp.zeros((), dtype)
     i = jnp.zeros((), jnp.int32)
     f = jnp.zeros((), bool)
-    return MetricsCarry(z, i, z, z, jnp.zeros(3, dtype), z - jnp.inf, i, i, f, z + jnp.nan, f, z + jnp.nan,
+    return MetricsCarry(z, z, i, z, z, jnp.zeros(3, dtype), z - jnp.inf, i, i, f, z + jnp.nan, f, z + jnp.nan,
                         z - jnp.inf, z, z - jnp.inf, z, i)
 
 
@@ -106,6 +107,7 @@ def update(scenario: Scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_l
 
     return MetricsCarry(
         sse=c.sse + jnp.where(in_win, jnp.dot(err, err), 0.0),
+        ssq_swing=c.ssq_swing + jnp.where(in_win, q[8] ** 2 + q[9] ** 2, 0.0),
         n_window=c.n_window + in_win.astype(jnp.int32),
         max_swing=jnp.where(in_win, jnp.maximum(c.max_swing, swing), c.max_swing),
         max_swing_all=jnp.where(ok, jnp.maximum(c.max_swing_all, swing), c.max_swing_all),
@@ -129,6 +131,7 @@ def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
     deg = np.degrees
     out = {
         "rms_error_m": float(np.sqrt(g["sse"] / g["n_window"])) if g["n_window"] > 0 else np.nan,
+        "rms_swing_deg": float(deg(np.sqrt(g["ssq_swing"] / g["n_window"]))) if g["n_window"] > 0 else np.nan,
         "max_swing_deg": float(deg(g["max_swing"])),
         "max_swing_all_deg": float(deg(g["max_swing_all"])),
         "max_roll_deg": float(deg(g["max_att"][0])),

@@ -58,15 +58,17 @@ def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
 
 
 def test_gradient_of_metric_wrt_gains_is_finite():
-    """d(sum of squared error + swing) / d(gains) through a 1-s rigid-plant rollout."""
+    """d(sum of squared tracking error and swing angles) / d(gains) through a 1-s rigid-plant rollout.
+
+    Mean squared error and swing over the recorded samples: smooth terms, as tuning will use."""
     p = nominal_params()
     plant = Plant("rigid", p)
-    roll = make_rollout(plant, "mcg", "coop", "figure8", n_steps=1000)
+    roll = make_rollout(plant, "mcg", "coop", "figure8", n_steps=1000, record_every=10)
     sp = T.ScenarioParams(speed=jnp.float32(1.5), accel=jnp.float32(3.0))
 
     def loss(g):
-        mc, _ = roll(p, p.vehicle, g, sp)
-        return mc.sse + mc.max_swing + jnp.sum(mc.max_att)
+        _, s = roll(p, p.vehicle, g, sp)  # the first second: the figure-8's take-off transition
+        return jnp.mean(jnp.sum((s.q[:, 0:3] - s.p_ref) ** 2, axis=1)) + jnp.mean(s.q[:, 8] ** 2 + s.q[:, 9] ** 2)
 
     g0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), C.mcg_gains(k_coup=0.5))
     grads = jax.jit(jax.grad(loss))(g0)
