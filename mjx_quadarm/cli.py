@@ -42,7 +42,7 @@ def _cmd_run(args) -> int:
 
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
-                     args.plant, args.out, plot=not args.no_plot)
+                     args.plant, args.out, plot=not args.no_plot, horizon_s=args.horizon)
     except ValueError as e:
         raise UsageError(str(e)) from None
     keys = ("status", "rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg",
@@ -52,6 +52,78 @@ def _cmd_run(args) -> int:
         v = row[k]
         print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
     print(f"wrote {args.out}/metrics.parquet, timeseries.parquet" + ("" if args.no_plot else ", run.png"))
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from . import engine
+    from .spec import SpecError
+
+    if args.coordinator or args.num_processes is not None or args.process_id is not None:
+        engine.init_distributed(args.coordinator, args.num_processes, args.process_id)
+    else:
+        engine.init_distributed()  # from QUADARM_* variables, if set
+    engine.enable_compile_cache()
+    try:
+        res = engine.sweep(args.spec, args.out, devices=args.devices, progress=not args.no_progress)
+    except SpecError as e:
+        raise UsageError(str(e)) from None
+    except KeyboardInterrupt:
+        print(f"quadarm: interrupted; finished chunks are kept under {args.out}; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+    rows = res.rows
+    if res.n_computed == 0:
+        print(f"nothing to do: all {res.n_rows} rollouts are already under {args.out}")
+    else:
+        rate = f", {res.n_computed / res.sim_time_s:.3g} rollouts/s and {res.steps / res.sim_time_s:.3g} steps/s " \
+               f"while simulating" if res.sim_time_s > 0 else ""
+        print(f"computed {res.n_computed} rollouts in {res.wall_time_s:.1f} s{rate}")
+    print(engine.format_table(engine.summary(rows)))
+    n_missing = res.n_rows - len(rows)
+    print(f"\n{len(rows)} of {res.n_rows} rows under {args.out}/rows" + (f" ({n_missing} missing)" if n_missing else ""))
+    return 0
+
+
+def _ints(text: str, field: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"{field}: expected comma-separated integers, got {text!r}") from None
+    if not vals or any(v < 1 for v in vals):
+        raise UsageError(f"{field}: expected positive integers, got {text!r}")
+    return vals
+
+
+def _cmd_bench(args) -> int:
+    from . import bench, engine
+    from .controllers import ControllerName, SwingMode
+    from .mjcf import PlantKind
+
+    plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
+    for p in plants:
+        if p not in {k.value for k in PlantKind}:
+            raise UsageError(f"plants: unknown plant {p!r}; choose from tendon, rigid")
+    if args.controller not in {c.value for c in ControllerName}:
+        raise UsageError(f"controller: unknown controller {args.controller!r}; choose from pd, mcg")
+    if args.mode not in {m.value for m in SwingMode} or (args.controller == "pd" and args.mode != "none"):
+        raise UsageError(f"mode: {args.mode!r} is not a swing mode of {args.controller!r}")
+    batches = _ints(args.batches, "batches") if args.batches else None
+    cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
+    for name in ("steps", "cpu_steps", "repeats", "workers"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
+    engine.enable_compile_cache()
+    df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
+                     cpu_batches, args.cpu_steps, args.workers, args.out)
+    per_batch, best = bench.ratios(df)
+    print(engine.format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
+    print()
+    print(engine.format_table(per_batch))
+    print()
+    print(engine.format_table(best))
+    print(f"\n{df['device'].iloc[0]} | {df['cpu'].iloc[0]} ({df['n_cpu'].iloc[0]} cores) | wrote {args.out}")
     return 0
 
 
@@ -74,9 +146,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=float, required=True, help="cable length l_p [m]")
     p.add_argument("--speed", type=float, default=None, help="path or cruise speed [m/s] (default per scenario)")
     p.add_argument("--plant", default="tendon", help="tendon | rigid")
+    p.add_argument("--horizon", type=float, default=None,
+                   help="stop after this many seconds [s] (default: the end of the evaluation window)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-plot", action="store_true", help="skip run.png")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("sweep", help="run (or resume) a TOML sweep spec into a Parquet dataset")
+    p.add_argument("spec", help="sweep spec (TOML), e.g. sweeps/quick.toml")
+    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    p.add_argument("--devices", type=int, default=None, help="use the first N local devices (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--coordinator", default=None, help="multi-host: address host:port of process 0")
+    p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
+    p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("bench", help="closed-loop steps/s vs batch size, physics-only MJX and a MuJoCo-C CPU baseline")
+    p.add_argument("--plants", default="tendon,rigid", help="comma-separated plants (default: tendon,rigid)")
+    p.add_argument("--batches", default=None, help="comma-separated batch sizes (default: 1k..256k on GPU, 16,64,128 "
+                                                   "on CPU)")
+    p.add_argument("--steps", type=int, default=None, help="steps per timed rollout (default 1000 GPU, 200 CPU)")
+    p.add_argument("--repeats", type=int, default=2, help="timed calls per point; the best is kept")
+    p.add_argument("--controller", default="mcg", help="pd | mcg")
+    p.add_argument("--mode", default="coop", help="swing mode of mcg (default coop)")
+    p.add_argument("--cpu-batches", default=None, help="vehicles of the MuJoCo-C baseline (default 1024 GPU, 64 CPU)")
+    p.add_argument("--cpu-steps", type=int, default=100, help="steps of the MuJoCo-C baseline")
+    p.add_argument("--workers", type=int, default=None, help="baseline worker processes (default: one per core)")
+    p.add_argument("--no-cpu-baseline", action="store_true", help="skip the MuJoCo-C baseline")
+    p.add_argument("--out", default="results/bench", help="output folder (default results/bench)")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 

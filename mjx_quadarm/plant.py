@@ -147,14 +147,22 @@ class Plant:
         return jax.jit(init)
 
     # ------------------------------------------------------------------ dynamics
-    def step(self, params: PlantParams, state: PlantState, u) -> PlantState:
-        """Advance one period ``dt`` under controller command ``u`` (6,)."""
+    def step(self, params: PlantParams, state: PlantState, u, f_ext_world=None) -> PlantState:
+        """Advance one period ``dt`` under controller command ``u`` (6,).
+
+        ``f_ext_world``: optional external force on the UAV's centre of mass, world frame [N] (3,)
+        (wind gusts), held over the period.
+        """
         act = params.actuator
         cmd = actuators.mix(params.vehicle, act, u)
         omega = actuators.lag(state.omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
         tau = actuators.lag(state.tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
-        ctrl = jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(state.data.qpos.dtype)
-        data = mjx.step(self.model(params), state.data.replace(ctrl=ctrl))
+        dtype = state.data.qpos.dtype
+        ctrl = jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(dtype)
+        data = state.data.replace(ctrl=ctrl)
+        if f_ext_world is not None:
+            data = data.replace(xfrc_applied=data.xfrc_applied.at[self.body_uav, 0:3].set(f_ext_world.astype(dtype)))
+        data = mjx.step(self.model(params), data)
         return PlantState(data, omega, tau)
 
     def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from . import metrics
+from . import montecarlo as mcarlo
 from . import trajectories as traj
 from .attitude import desired_rotation, feedforward_rates
 from .controllers import AttitudeFF, ControllerName, make_controller
@@ -38,6 +39,30 @@ class Sample(NamedTuple):
     shaping: jnp.ndarray
 
 
+class RolloutExtras(NamedTuple):
+    """Per-rollout inputs beyond the physics, each a pytree leaf the engine batches.
+
+    n_active: steps that count (<= the compiled ``n_steps``); later steps freeze state and metrics,
+      so rollouts of different horizons share one compiled scan.
+    noise_key, noise: sensor-noise key and standard deviations (``montecarlo.SensorNoise``).
+    gust, gust_draw: the gust's shape and this rollout's start time and heading.
+    """
+
+    n_active: jnp.ndarray
+    noise_key: jnp.ndarray
+    noise: mcarlo.SensorNoise
+    gust: mcarlo.Gust
+    gust_draw: mcarlo.GustDraw
+
+
+def default_extras(n_steps: int, dtype=jnp.float32) -> RolloutExtras:
+    """No noise, no gust, every step active."""
+    z = jnp.zeros((), dtype)
+    return RolloutExtras(jnp.asarray(n_steps, jnp.int32), jax.random.PRNGKey(0),
+                         mcarlo.SensorNoise(*([z] * len(mcarlo.SensorNoise._fields))),
+                         mcarlo.Gust(z, z + 1, z, z), mcarlo.GustDraw(z, z))
+
+
 def n_steps_for(horizon_s: float, dt: float) -> int:
     return int(math.ceil(round(horizon_s / dt, 6)))
 
@@ -48,10 +73,12 @@ def initial_q(dtype=jnp.float32):
 
 
 def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_steps: int,
-                 record_every: int | None = None):
-    """Build ``rollout(plant_params, model, gains, sp) -> (MetricsCarry, samples | None)``.
+                 record_every: int | None = None, noise: bool = False, gusts: bool = False):
+    """Build ``rollout(plant_params, model, gains, sp, extras=None) -> (MetricsCarry, samples | None)``.
 
     ``record_every``: record a ``Sample`` every that many steps (``None``: no time series).
+    ``noise``, ``gusts``: compile in sensor noise and the wind gust of ``extras``
+    (``RolloutExtras``; without it every step is active and there is neither).
     """
     scenario = traj.Scenario(scenario)
     control = make_controller(controller, mode)
@@ -59,7 +86,12 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
     if record_every is not None and n_steps % record_every:
         raise ValueError(f"record_every={record_every} must divide n_steps={n_steps}")
 
-    def rollout(plant_params: PlantParams, model: VehicleParams, gains, sp: traj.ScenarioParams):
+    def rollout(plant_params: PlantParams, model: VehicleParams, gains, sp: traj.ScenarioParams,
+                extras: RolloutExtras | None = None):
+        if extras is None:
+            if noise or gusts:
+                raise ValueError("noise and gusts need RolloutExtras")
+            extras = default_extras(n_steps)
         act = plant_params.actuator
         dtype = jnp.zeros(()).dtype  # float32 unless the caller enabled x64
         window = tuple(jnp.asarray(w, dtype) for w in traj.window(scenario, sp))
@@ -80,13 +112,21 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
         def step(carry, k):
             state, mc = carry
             t = k.astype(dtype) * act.dt
+            active = k < extras.n_active
             q, qd = plant.measure(plant_params, state)
             ref = traj.reference(scenario, sp, t)
-            u, info = control(gains, model, act, ref, attitude_ff(t), q, qd)
+            q_meas, qd_meas = q, qd
+            if noise:
+                n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
+                q_meas, qd_meas = q + n[:10], qd + n[10:]
+            u, info = control(gains, model, act, ref, attitude_ff(t), q_meas, qd_meas)
             length = cable_length(plant.kind, plant_params.vehicle, state.data.qpos)
-            mc = metrics.update(scenario, mc, t, window, q, qd, ref.p, length, lp_true)
-            new_state = plant.step(plant_params, state, u)
-            new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(mc.diverged, a, b), state, new_state)
+            mc_new = metrics.update(scenario, mc, t, window, q, qd, ref.p, length, lp_true)
+            mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
+            f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if gusts else None
+            new_state = plant.step(plant_params, state, u, f_ext)
+            freeze = mc.diverged | ~active
+            new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b), state, new_state)
             sample = Sample(t, q, qd, ref.p, payload_position(plant.kind, plant_params.vehicle, state.data.qpos),
                             u, state.tau_joint, state.omega_rotor, length, info.shaping)
             return (new_state, mc), sample

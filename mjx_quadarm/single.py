@@ -52,18 +52,19 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
 
 def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0, mass: float = 0.24,
         length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
-        seed: int = 0, plot: bool = True):
+        seed: int = 0, plot: bool = True, horizon_s: float | None = None):
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
     (100 Hz) and ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
-    (``trajectories.default_speed``). ``k_coup`` has no effect in mode ``none``.
+    (``trajectories.default_speed``). ``k_coup`` has no effect in mode ``none``. ``horizon_s``
+    stops the run early (default: the end of the scenario's evaluation window, which it then cuts).
     """
     import jax
     import pandas as pd
 
     from .plant import Plant
-    from .rollout import make_rollout, n_steps_for
+    from .rollout import default_extras, make_rollout, n_steps_for
 
     scenario, controller, mode, plant_kind = check_run_inputs(scenario, controller, mode, k_coup, mass, length,
                                                               speed, plant)
@@ -71,17 +72,18 @@ def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0,
     params = nominal_params(mass, length)
     sp = traj.make_params(scenario, speed)
     gains = default_gains(controller, k_coup)
-    n = n_steps_for(traj.horizon(scenario, sp), params.actuator.dt)
-    n += (-n) % RECORD_EVERY
+    window = effective_window(scenario, sp, horizon_s)
+    n_active = n_steps_for(window[1], params.actuator.dt)
+    n = n_active + (-n_active) % RECORD_EVERY
     plant_obj = Plant(plant_kind, params)
     roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY))
-    mc, samples = jax.device_get(roll(params, params.vehicle, gains, sp))
-    row = metrics.finalize(scenario, mc, traj.window(scenario, sp), params.actuator.dt)
+    mc, samples = jax.device_get(roll(params, params.vehicle, gains, sp, default_extras(n_active)))
+    row = metrics.finalize(scenario, mc, window, params.actuator.dt)
     inputs = {
         "scenario": scenario.value, "controller": controller.value, "mode": mode.value,
         "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
         "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": "nominal",
-        "n_steps": int(n),
+        "n_steps": int(n_active), "horizon_s": float(window[1]),
     }
     ts = timeseries_frame(samples)
     wall = time.perf_counter() - t_start
@@ -97,6 +99,16 @@ def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0,
                      f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind.value} plant — status {row['status']}")
             plot_run(ts, title, out / "run.png")
     return full, ts
+
+
+def effective_window(scenario, sp, horizon_s: float | None = None):
+    """The evaluation window ``(t0, t1)`` [s], cut at ``horizon_s`` when that ends the run earlier."""
+    t0, t1 = (float(x) for x in traj.window(scenario, sp))
+    if horizon_s is not None:
+        if not horizon_s > t0:
+            raise ValueError(f"horizon: {horizon_s} s ends before the evaluation window starts at {t0:g} s")
+        t1 = min(t1, float(horizon_s))
+    return t0, t1
 
 
 def timeseries_frame(samples):

@@ -1,0 +1,307 @@
+"""``quadarm bench``: closed-loop steps per second against batch size, beside physics-only MJX and a CPU baseline.
+
+Three rates, measured in one run on one machine (SPEC section 10):
+
+- ``closed_loop``: the sweep engine's own batched program (``engine.make_batch_fn``): plant,
+  controller, Monte-Carlo perturbation and online metrics, ``vmap`` over the batch;
+- ``physics_mjx``: the same plant and batch (same batched model fields), ``mjx.step`` only,
+  with constant hover thrust;
+- ``cpu_mujoco_c``: what a user would otherwise write: MuJoCo C ``mj_step`` stepping the
+  vehicles, the package's own controller, mixer, lags and metrics jitted for the CPU backend and
+  batched over the vehicles each worker steps, one worker process per CPU core.
+
+Compilation is excluded from every rate (reported separately); each rate is the best of
+``repeats`` timed calls after a warm-up call. Steps are vehicle-steps (one vehicle, 1 ms).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
+CPU_BATCHES = (16, 64, 128)  # mcg batches of 256 deadlock XLA's CPU runtime here
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _bench_spec(plant: str):
+    from .spec import parse
+
+    return parse(f'[sweep]\nname = "bench"\nplant = "{plant}"\n[[experiment]]\nname = "bench"\n'
+                 f'scenario = "figure8"\ncontrollers = ["pd"]\n', "bench")
+
+
+def _inputs(batch: int, controller: str, n_steps: int):
+    import pandas as pd
+
+    from . import trajectories as traj
+    from .engine import row_inputs
+
+    i = np.arange(batch)
+    sp = traj.make_params("figure8", 1.5)
+    rows = pd.DataFrame({"seed": i, "m_p": 0.10 + 0.40 * (i % 9) / 8, "l_p": 0.50 + 1.50 * (i % 7) / 6,
+                         "speed": float(sp.speed), "accel": float(sp.accel), "n_steps": n_steps,
+                         "k_coup": 1.0})
+    return row_inputs(rows, controller)
+
+
+def _time(fn, args, repeats: int):
+    import jax
+
+    jax.block_until_ready(fn(args))  # warm-up
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: int, n_steps: int, repeats: int):
+    import jax
+
+    from .engine import make_batch_fn
+
+    fn = make_batch_fn(plant, _bench_spec(plant_name), "figure8", controller, mode, n_steps)
+    args = jax.device_put(_inputs(batch, controller, n_steps))
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(args).compile()
+    t_compile = time.perf_counter() - t0
+    return batch * n_steps / _time(compiled, args, repeats), t_compile
+
+
+def physics_rate(plant, batch: int, n_steps: int, repeats: int):
+    """``mjx.step`` only, same batched model fields as the closed loop, constant hover thrust."""
+    import jax
+    import jax.numpy as jnp
+
+    from .actuators import hover_omega, rotor_thrusts
+    from .params import nominal_params
+    from .rollout import initial_q
+
+    nominal = nominal_params()
+    inp = _inputs(batch, "pd", n_steps)
+
+    def one(m_p, l_p):
+        v = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), nominal.vehicle)._replace(mp=m_p, lp=l_p)
+        pp = nominal._replace(vehicle=v)
+        state = plant._init_jit(pp, initial_q(), jnp.zeros(10), hover_omega(v, nominal.actuator))
+        ctrl = jnp.concatenate([rotor_thrusts(nominal.actuator, state.omega_rotor), jnp.zeros(2)])
+        final, _ = jax.lax.scan(lambda s, _: (plant.step_wrench(pp, s, ctrl), None), state, None, length=n_steps)
+        return final.data.qpos
+
+    fn = jax.vmap(one)
+    args = jax.device_put((inp.m_p, inp.l_p))
+    t0 = time.perf_counter()
+    compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
+    t_compile = time.perf_counter() - t0
+    return batch * n_steps / _time(compiled, args, repeats), t_compile
+
+
+# ---------------------------------------------------------------------------------------------- CPU baseline
+def _cpu_worker(args):
+    """One worker: ``n`` vehicles in MuJoCo C, the controller jitted for the CPU and batched over them."""
+    plant_name, controller, mode, n, n_steps, barrier = args
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from . import metrics
+    from . import trajectories as traj
+    from .actuators import hover_omega, lag, mix, rotor_thrusts
+    from .attitude import desired_rotation, feedforward_rates
+    from .controllers import AttitudeFF, ControllerName, default_gains, make_controller
+    from .measurement import cable_length, measure
+    from .mjcf import PlantKind, compile_model
+    from .params import nominal_params
+    from .plant import Plant
+    from .rollout import initial_q
+
+    kind = PlantKind(plant_name)
+    p = nominal_params()
+    mj_model = compile_model(kind, p.vehicle, p.actuator)
+    datas = [mujoco.MjData(mj_model) for _ in range(n)]
+    qpos0, qvel0 = (np.asarray(x) for x in Plant(kind, p).q10_to_mj(p, initial_q(), jnp.zeros(10)))
+    for d in datas:
+        d.qpos[:], d.qvel[:] = qpos0, qvel0
+    control = make_controller(controller, mode)
+    gains = default_gains(controller)
+    scen = traj.Scenario.FIGURE8
+    sp = traj.make_params(scen, 1.5)
+    window = traj.window(scen, sp)
+    g_vec = jnp.array([0.0, 0.0, p.vehicle.g])
+    needs_ff = ControllerName(controller) is ControllerName.MCG
+
+    def one(qpos, qvel, omega, tau, mc, t):
+        q, qd = measure(kind, p.vehicle, qpos, qvel)
+        ref = traj.reference(scen, sp, t)
+        if needs_ff:
+            ff = AttitudeFF(*feedforward_rates(lambda tt: desired_rotation(traj.reference(scen, sp, tt).a + g_vec,
+                                                                           0.0), t))
+        else:
+            ff = AttitudeFF(jnp.zeros(3), jnp.zeros(3))
+        u, _ = control(gains, p.vehicle, p.actuator, ref, ff, q, qd)
+        mc = metrics.update(scen, mc, t, window, q, qd, ref.p, cable_length(kind, p.vehicle, qpos), p.vehicle.lp)
+        cmd = mix(p.vehicle, p.actuator, u)
+        omega = lag(omega, cmd.omega_cmd, p.actuator.tau_rotor, p.actuator.dt)
+        tau = lag(tau, cmd.tau_joint_cmd, p.actuator.tau_joint_lag, p.actuator.dt)
+        return jnp.concatenate([rotor_thrusts(p.actuator, omega), tau]), omega, tau, mc
+
+    step = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None)))
+    omega = np.broadcast_to(np.asarray(hover_omega(p.vehicle, p.actuator)) * np.ones(4), (n, 4)).astype(np.float32)
+    tau = np.zeros((n, 2), np.float32)
+    mc = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[None], n, axis=0), metrics.init())
+    qpos = np.stack([d.qpos for d in datas]).astype(np.float32)
+    qvel = np.stack([d.qvel for d in datas]).astype(np.float32)
+
+    def run(k0, steps, omega, tau, mc):
+        for k in range(k0, k0 + steps):
+            ctrl, omega, tau, mc = step(qpos, qvel, omega, tau, mc, np.float32(k * p.actuator.dt))
+            ctrl = np.asarray(ctrl, np.float64)
+            for i, d in enumerate(datas):
+                d.ctrl[:] = ctrl[i]
+                mujoco.mj_step(mj_model, d)
+                qpos[i], qvel[i] = d.qpos, d.qvel
+        return omega, tau, mc
+
+    omega, tau, mc = run(0, 5, omega, tau, mc)  # compile and warm up
+    barrier.wait()
+    t0 = time.perf_counter()
+    run(5, n_steps, omega, tau, mc)
+    return n * n_steps, time.perf_counter() - t0
+
+
+def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n_steps: int,
+                      workers: int | None = None):
+    """Aggregate steps/s of ``workers`` processes (default: one per core) sharing ``batch`` vehicles."""
+    workers = workers or os.cpu_count() or 1
+    per = [batch // workers + (i < batch % workers) for i in range(workers)]
+    per = [n for n in per if n > 0]
+    env = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+           "OMP_NUM_THREADS": "1"}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager:
+            barrier = manager.Barrier(len(per))
+            with ctx.Pool(len(per)) as pool:
+                res = pool.map(_cpu_worker, [(plant_name, controller, mode, n, n_steps, barrier) for n in per])
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    steps = sum(r[0] for r in res)
+    return steps / max(r[1] for r in res), len(per)
+
+
+# ---------------------------------------------------------------------------------------------- the bench
+def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mode: str = "coop",
+          n_steps: int | None = None, repeats: int = 2, cpu_baseline: bool = True, cpu_batches=None,
+          cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print):
+    """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot."""
+    import jax
+    import mujoco
+    import pandas as pd
+
+    from . import __version__
+    from .plant import Plant
+
+    dev = jax.devices()[0]
+    on_gpu = dev.platform != "cpu"
+    batches = tuple(batches or (GPU_BATCHES if on_gpu else CPU_BATCHES))
+    n_steps = n_steps or (1000 if on_gpu else 200)
+    cpu_batches = tuple(cpu_batches or ((1024,) if on_gpu else (64,)))
+    common = {"controller": f"{controller}/{mode}", "device": f"{dev.platform}:{dev.device_kind}",
+              "cpu": cpu_model(), "n_cpu": os.cpu_count(), "jax_version": jax.__version__,
+              "mujoco_version": mujoco.__version__, "package_version": __version__,
+              "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    records = []
+    for plant_name in plants:
+        plant = Plant(plant_name)
+        for b in batches:
+            for kind, fn in (("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps,
+                                                                      repeats)),
+                             ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))):
+                try:
+                    rate, t_compile = fn()
+                except Exception as e:  # out of memory at the largest batches: record and go on
+                    progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
+                    records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
+                                    "steps_per_s": np.nan, "compile_s": np.nan, "workers": 0, "error": str(e)[:200]})
+                    continue
+                progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s (compile {t_compile:.1f} s)")
+                records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
+                                "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": ""})
+        if cpu_baseline:
+            for b in cpu_batches:
+                rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
+                progress(f"{plant_name:6s} {'cpu_mujoco_c':12s} batch {b:>7d}: {rate:.3g} steps/s ({nw} workers)")
+                records.append({**common, "kind": "cpu_mujoco_c", "plant": plant_name, "batch": b,
+                                "n_steps": cpu_steps, "steps_per_s": rate, "compile_s": np.nan, "workers": nw,
+                                "error": ""})
+    df = pd.DataFrame(records)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = "gpu" if on_gpu else "cpu"
+    df.to_parquet(out / f"bench-{tag}.parquet", index=False)
+    plot_bench(df, out / f"bench-{tag}.png")
+    return df
+
+
+def ratios(df):
+    """Closed loop / physics per (plant, batch); best MJX closed loop / best CPU baseline per plant."""
+    import pandas as pd
+
+    piv = df.pivot_table(index=["plant", "batch"], columns="kind", values="steps_per_s")
+    rows = []
+    for (plant, b), r in piv.iterrows():
+        rows.append({"plant": plant, "batch": b, "closed_loop": r.get("closed_loop", np.nan),
+                     "physics_mjx": r.get("physics_mjx", np.nan),
+                     "closed/physics": r.get("closed_loop", np.nan) / r.get("physics_mjx", np.nan)})
+    per_batch = pd.DataFrame(rows)
+    best = df.groupby(["plant", "kind"])["steps_per_s"].max().unstack()
+    if "cpu_mujoco_c" in best and "closed_loop" in best:
+        best["mjx/cpu"] = best["closed_loop"] / best["cpu_mujoco_c"]
+    return per_batch, best.reset_index()
+
+
+def plot_bench(df, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    styles = {"closed_loop": "-o", "physics_mjx": "--s", "cpu_mujoco_c": ":^"}
+    for (plant, kind), g in df.dropna(subset=["steps_per_s"]).groupby(["plant", "kind"]):
+        g = g.sort_values("batch")
+        ax.plot(g["batch"], g["steps_per_s"], styles.get(kind, "-"), label=f"{plant}: {kind}")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch size [vehicles]")
+    ax.set_ylabel("vehicle-steps per second [1/s]")
+    first = df.iloc[0]
+    ax.set_title(f"{first['controller']} closed loop vs physics vs MuJoCo C\n{first['device']} | {first['cpu']}",
+                 fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,360 @@
+"""Sweep specifications in TOML: parsing, validation, and expansion into one row per rollout.
+
+A spec has a ``[sweep]`` table (plant, seeds, chunking), an optional ``[montecarlo]`` table
+(parameter perturbations, ``[montecarlo.noise]``, ``[montecarlo.gust]``) and one or more
+``[[experiment]]`` tables, each a grid::
+
+    [[experiment]]
+    name = "table7"
+    scenario = "figure8"
+    controllers = ["pd", "mcg/uav", "mcg/coop"]
+    m_p = [0.24]           # payload masses [kg]
+    l_p = [1.15]           # cable lengths [m]
+    speed = [1.5]          # path or cruise speed [m/s]; default per scenario
+    k_coup = [0.5, 1.0]    # coupling gains in [0, 1]
+    # points = [[0.24, 1.15, 3.0], ...]  # explicit (m_p, l_p, speed) rows instead of the three grids
+    # seeds = 8            # overrides [sweep] seeds
+    # horizon_s = 10.0     # stop early (cuts the evaluation window)
+
+An experiment expands to controllers x (m_p, l_p, speed) x k_coup x seeds. ``k_coup`` only
+matters for ``mcg`` with swing mode ``arm``, ``uav`` or ``coop``; ``pd`` and ``mcg/none`` get
+one row per point and seed with ``k_coup = 0``. Every error names its field as a dotted path
+(``experiment.table7.m_p``) and is raised as ``SpecError`` (a ``ValueError``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import trajectories as traj
+from .controllers import ControllerName, SwingMode
+from .mjcf import PlantKind
+from .montecarlo import Gust, Perturbation, SensorNoise
+from .params import nominal_params
+
+MAX_ROWS = 5_000_000  # the expanded row table itself must fit in host memory
+
+
+class SpecError(ValueError):
+    """A sweep spec that cannot be run; the message starts with the offending field."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    scenario: traj.Scenario
+    controllers: tuple[tuple[ControllerName, SwingMode], ...]
+    points: tuple[tuple[float, float, float], ...]  # (m_p [kg], l_p [m], speed [m/s])
+    k_coup: tuple[float, ...]
+    seeds: tuple[int, ...]
+    horizon_s: float | None = None
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    plant: PlantKind
+    base_seed: int
+    chunk_size: int
+    memory_budget_mb: float  # 0: automatic
+    solver_iterations: int | None
+    ls_iterations: int | None
+    perturbation: Perturbation
+    noise: SensorNoise
+    gust: Gust
+    experiments: tuple[Experiment, ...]
+    source: str = field(default="", compare=False)
+
+    @property
+    def noise_on(self) -> bool:
+        return any(float(x) > 0 for x in self.noise)
+
+    @property
+    def gust_on(self) -> bool:
+        return float(self.gust.force_n) > 0
+
+    def normalized(self) -> dict:
+        """Everything that determines the results, as plain JSON types (hashed into ``config_hash``)."""
+        return {
+            "name": self.name, "plant": self.plant.value, "base_seed": self.base_seed, "chunk_size": self.chunk_size,
+            "solver_iterations": self.solver_iterations, "ls_iterations": self.ls_iterations,
+            "perturbation": self.perturbation._asdict(), "noise": self.noise._asdict(), "gust": self.gust._asdict(),
+            "experiments": [{"name": e.name, "scenario": e.scenario.value,
+                             "controllers": [f"{c.value}/{m.value}" for c, m in e.controllers],
+                             "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
+                             "horizon_s": e.horizon_s} for e in self.experiments],
+        }
+
+
+def _has_coupling(controller: ControllerName, mode: SwingMode) -> bool:
+    return controller is ControllerName.MCG and mode is not SwingMode.NONE
+
+
+def _keys(table: dict, path: str, allowed: set[str]):
+    for k in table:
+        if k not in allowed:
+            raise SpecError(f"{path}.{k}: unknown key (known: {', '.join(sorted(allowed))})")
+
+
+def _number(x, path: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise SpecError(f"{path}: must be a number, got {x!r}")
+    if not math.isfinite(x):
+        raise SpecError(f"{path}: must be finite, got {x!r}")
+    return float(x)
+
+
+def _int(x, path: str, lo: int = 0) -> int:
+    if isinstance(x, bool) or not isinstance(x, int):
+        raise SpecError(f"{path}: must be an integer, got {x!r}")
+    if x < lo:
+        raise SpecError(f"{path}: must be at least {lo}, got {x}")
+    return x
+
+
+def _list(x, path: str, item, allow_scalar=True) -> list:
+    if not isinstance(x, list):
+        if allow_scalar:
+            x = [x]
+        else:
+            raise SpecError(f"{path}: must be a list, got {x!r}")
+    if not x:
+        raise SpecError(f"{path}: empty grid")
+    return [item(v, f"{path}[{i}]") for i, v in enumerate(x)]
+
+
+def _mass(x, path):
+    m = _number(x, path)
+    if m <= 0:
+        raise SpecError(f"{path}: payload mass must be positive, got {m} kg")
+    v, a = nominal_params(m)
+    mg = v.m_total * v.g
+    f_hi = min(a.thrust_max_ratio * mg, a.thrust_cap, 4 * a.kf * a.omega_max**2)  # params.thrust_bounds, in floats
+    if mg >= f_hi:
+        raise SpecError(f"{path}: a {m} kg payload is too heavy to hover with at most {f_hi:.1f} N of thrust")
+    return m
+
+
+def _length(x, path):
+    v = _number(x, path)
+    if v <= 0:
+        raise SpecError(f"{path}: cable length must be positive, got {v} m")
+    return v
+
+
+def _speed(x, path):
+    v = _number(x, path)
+    if v <= 0:
+        raise SpecError(f"{path}: speed must be positive, got {v} m/s")
+    return v
+
+
+def _k_coup(x, path):
+    v = _number(x, path)
+    if not 0.0 <= v <= 1.0:
+        raise SpecError(f"{path}: k_coup must be in [0, 1], got {v}")
+    return v
+
+
+def _controller(x, path):
+    if not isinstance(x, str):
+        raise SpecError(f"{path}: must be a string like 'pd' or 'mcg/coop', got {x!r}")
+    name, _, mode = x.partition("/")
+    choices = "pd, mcg/none, mcg/arm, mcg/uav, mcg/coop"
+    try:
+        c = ControllerName(name)
+        m = SwingMode(mode or "none")
+    except ValueError:
+        raise SpecError(f"{path}: unknown controller {x!r}; choose from {choices}") from None
+    if c is ControllerName.PD and m is not SwingMode.NONE:
+        raise SpecError(f"{path}: controller 'pd' has no swing mode, got {x!r}")
+    if c is ControllerName.MCG and not mode:
+        raise SpecError(f"{path}: say the swing mode of 'mcg' ({choices})")
+    return c, m
+
+
+def _seeds(x, path) -> tuple[int, ...]:
+    if isinstance(x, list):
+        if not x:
+            raise SpecError(f"{path}: empty list of seeds")
+        seeds = tuple(_int(s, f"{path}[{i}]") for i, s in enumerate(x))
+        if len(set(seeds)) != len(seeds):
+            raise SpecError(f"{path}: seeds repeat")
+        return seeds
+    n = _int(x, path)
+    if n < 1:
+        raise SpecError(f"{path}: the number of seeds must be at least 1, got {n}")
+    return tuple(range(n))
+
+
+def _nonneg(x, path):
+    v = _number(x, path)
+    if v < 0:
+        raise SpecError(f"{path}: must be >= 0, got {v}")
+    return v
+
+
+def _experiment(t: dict, path: str, default_seeds) -> Experiment:
+    allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s"}
+    _keys(t, path, allowed)
+    for req in ("scenario", "controllers"):
+        if req not in t:
+            raise SpecError(f"{path}.{req}: missing")
+    try:
+        scenario = traj.Scenario(t["scenario"])
+    except ValueError:
+        raise SpecError(f"{path}.scenario: unknown scenario {t['scenario']!r}; choose from "
+                        f"{', '.join(s.value for s in traj.Scenario)}") from None
+    controllers = tuple(_list(t["controllers"], f"{path}.controllers", _controller))
+    if len(set(controllers)) != len(controllers):
+        raise SpecError(f"{path}.controllers: a controller repeats")
+    if "points" in t:
+        for k in ("m_p", "l_p", "speed"):
+            if k in t:
+                raise SpecError(f"{path}.{k}: give either points or the m_p, l_p, speed grids, not both")
+
+        def point(p, pp):
+            if not isinstance(p, list) or len(p) != 3:
+                raise SpecError(f"{pp}: a point is [m_p, l_p, speed], got {p!r}")
+            return _mass(p[0], f"{pp}.m_p"), _length(p[1], f"{pp}.l_p"), _speed(p[2], f"{pp}.speed")
+
+        points = tuple(_list(t["points"], f"{path}.points", point, allow_scalar=False))
+    else:
+        masses = _list(t.get("m_p", [0.24]), f"{path}.m_p", _mass)
+        lengths = _list(t.get("l_p", [1.15]), f"{path}.l_p", _length)
+        if "speed" in t:
+            if scenario is traj.Scenario.STEP:
+                raise SpecError(f"{path}.speed: the step scenario has no speed")
+            speeds = _list(t["speed"], f"{path}.speed", _speed)
+        else:
+            speeds = [traj.default_speed(scenario)]
+        points = tuple(itertools.product(masses, lengths, speeds))
+    k_coup = tuple(_list(t.get("k_coup", [1.0]), f"{path}.k_coup", _k_coup))
+    seeds = _seeds(t["seeds"], f"{path}.seeds") if "seeds" in t else default_seeds
+    horizon = None
+    if "horizon_s" in t:
+        horizon = _number(t["horizon_s"], f"{path}.horizon_s")
+        for _, _, v in points:
+            t0 = float(traj.window(scenario, traj.make_params(scenario, v))[0])
+            if horizon <= t0:
+                raise SpecError(f"{path}.horizon_s: {horizon} s ends before the evaluation window starts at {t0:g} s")
+    return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon)
+
+
+def parse(text: str, source: str = "<string>") -> SweepSpec:
+    """Parse and validate a spec from TOML text; raise ``SpecError`` naming the first bad field."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{source}: malformed TOML: {e}") from None
+    _keys(doc, "spec", {"sweep", "montecarlo", "experiment"})
+    sw = doc.get("sweep", {})
+    if not isinstance(sw, dict):
+        raise SpecError("sweep: must be a table [sweep]")
+    _keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
+                        "solver_iterations", "ls_iterations"})
+    try:
+        plant = PlantKind(sw.get("plant", "tendon"))
+    except ValueError:
+        raise SpecError(f"sweep.plant: unknown plant {sw.get('plant')!r}; choose from tendon, rigid") from None
+    seeds = _seeds(sw.get("seeds", 1), "sweep.seeds")
+    chunk = _int(sw.get("chunk_size", 4096), "sweep.chunk_size", 1)
+    budget = _nonneg(sw.get("memory_budget_mb", 0), "sweep.memory_budget_mb")
+    iters = {k: (_int(sw[k], f"sweep.{k}", 1) if k in sw else None) for k in ("solver_iterations", "ls_iterations")}
+
+    mc = doc.get("montecarlo", {})
+    _keys(mc, "montecarlo", set(Perturbation._fields) | {"noise", "gust"})
+    pert = Perturbation(**{k: _nonneg(mc.get(k, d), f"montecarlo.{k}") for k, d in Perturbation()._asdict().items()})
+    for k, v in pert._asdict().items():
+        if v >= 1 / 3:
+            raise SpecError(f"montecarlo.{k}: must be below 1/3 (draws are truncated at 3 sigma), got {v}")
+    nz = mc.get("noise", {})
+    _keys(nz, "montecarlo.noise", set(SensorNoise._fields))
+    noise = SensorNoise(**{k: _nonneg(nz.get(k, 0.0), f"montecarlo.noise.{k}") for k in SensorNoise._fields})
+    gt = mc.get("gust", {})
+    _keys(gt, "montecarlo.gust", {"force_n", "duration_s", "start_s"})
+    force = _nonneg(gt.get("force_n", 0.0), "montecarlo.gust.force_n")
+    duration = _number(gt.get("duration_s", 2.0), "montecarlo.gust.duration_s")
+    if duration <= 0:
+        raise SpecError(f"montecarlo.gust.duration_s: must be positive, got {duration}")
+    start = _list(gt.get("start_s", [4.0, 10.0]), "montecarlo.gust.start_s", _nonneg, allow_scalar=False)
+    if len(start) != 2 or start[1] < start[0]:
+        raise SpecError(f"montecarlo.gust.start_s: must be [earliest, latest] start [s], got {start}")
+    gust = Gust(force, duration, start[0], start[1])
+
+    exps = doc.get("experiment")
+    if not exps:
+        raise SpecError("experiment: the spec has no [[experiment]] tables")
+    if not isinstance(exps, list):
+        raise SpecError("experiment: write each experiment as an [[experiment]] table")
+    experiments, names = [], set()
+    for i, t in enumerate(exps):
+        name = t.get("name", f"exp{i}") if isinstance(t, dict) else f"exp{i}"
+        path = f"experiment.{name}"
+        if not isinstance(t, dict):
+            raise SpecError(f"{path}: must be a table")
+        if not isinstance(name, str) or not name:
+            raise SpecError(f"experiment[{i}].name: must be a non-empty string")
+        if name in names:
+            raise SpecError(f"{path}.name: two experiments are named {name!r}")
+        names.add(name)
+        experiments.append(_experiment({**t, "name": name}, path, seeds))
+    spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, _int(sw.get("base_seed", 0), "sweep.base_seed"),
+                     chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
+                     tuple(experiments), text)
+    n = n_rows(spec)
+    if n > MAX_ROWS:
+        raise SpecError(f"experiment: the grid expands to {n:,} rollouts, more than the {MAX_ROWS:,} one sweep may "
+                        f"hold in memory; split it into several specs")
+    return spec
+
+
+def load(path: str | Path) -> SweepSpec:
+    """Read and validate a spec file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise SpecError(f"spec: cannot read {path}: {e.strerror}") from None
+    return parse(text, str(path))
+
+
+def _rows_of(e: Experiment):
+    for c, m in e.controllers:
+        ks = e.k_coup if _has_coupling(c, m) else (0.0,)
+        for (mp, lp, v), k, s in itertools.product(e.points, ks, e.seeds):
+            yield c, m, mp, lp, v, k, s
+
+
+def n_rows(spec: SweepSpec) -> int:
+    total = 0
+    for e in spec.experiments:
+        for c, m in e.controllers:
+            total += len(e.points) * (len(e.k_coup) if _has_coupling(c, m) else 1) * len(e.seeds)
+    return total
+
+
+def expand(spec: SweepSpec, dt: float = 1e-3):
+    """One row per rollout (a DataFrame), in spec order, with its structural group and horizon."""
+    import pandas as pd
+
+    from .rollout import n_steps_for
+
+    rows = []
+    for e in spec.experiments:
+        for c, m, mp, lp, v, k, s in _rows_of(e):
+            sp = traj.make_params(e.scenario, v)
+            t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
+            if e.horizon_s is not None:
+                t1 = min(t1, e.horizon_s)
+            rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c.value, "mode": m.value,
+                         "k_coup": k, "m_p": mp, "l_p": lp, "speed": float(sp.speed), "accel": float(sp.accel),
+                         "seed": s, "window_start_s": t0, "horizon_s": t1, "n_steps": n_steps_for(t1, dt)})
+    df = pd.DataFrame(rows)
+    df.insert(0, "row", range(len(df)))
+    df["group"] = df["scenario"] + ":" + df["controller"] + "/" + df["mode"]
+    return df

@@ -1,0 +1,227 @@
+"""The sweep engine: specs, batched == single runs, divergence isolation, resume after kill -9, devices, seeds."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_quadarm import cli, engine, spec
+from mjx_quadarm import controllers as C
+
+ROOT = Path(__file__).resolve().parents[1]
+# columns that describe how a row was computed, not what it is
+NON_RESULT = set(engine.EXCLUDE_FROM_EQUALITY) | {"chunk", "n_devices", "config_hash"}
+
+BASE = """
+[sweep]
+name = "t"
+plant = "tendon"
+seeds = 1
+chunk_size = 4
+[montecarlo]
+sigma_mass = 0.0
+sigma_inertia = 0.0
+sigma_length = 0.0
+[[experiment]]
+name = "e"
+scenario = "figure8"
+controllers = ["pd"]
+m_p = [0.24]
+l_p = [1.15]
+speed = [1.5]
+horizon_s = 5.0
+"""
+
+# Monte-Carlo model on (perturbations, noise, gust), pd on a 6-s figure-8 start, 2 rows a chunk
+MC_SPEC = """
+[sweep]
+name = "mc"
+plant = "tendon"
+seeds = 2
+base_seed = 7
+chunk_size = 2
+[montecarlo]
+sigma_mass = 0.05
+sigma_inertia = 0.10
+sigma_length = 0.01
+[montecarlo.noise]
+position_m = 0.002
+rate_rad_s = 0.01
+swing_rad = 0.005
+[montecarlo.gust]
+force_n = 2.0
+duration_s = 1.0
+start_s = [4.5, 5.5]
+[[experiment]]
+name = "e"
+scenario = "figure8"
+controllers = ["pd"]
+m_p = [0.10, 0.50]
+l_p = [1.15]
+speed = [1.5]
+horizon_s = 6.0
+"""
+
+
+def _results(df):
+    return df[[c for c in df.columns if c not in NON_RESULT]].reset_index(drop=True)
+
+
+def _env(**extra):
+    env = dict(os.environ)
+    env.update(extra)
+    return env
+
+
+# ---------------------------------------------------------------------------------------------- specs
+def _write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BAD = [
+    ("unknown key", BASE.replace('plant = "tendon"', 'plant = "tendon"\nchunks = 3'), "sweep.chunks"),
+    ("negative mass", BASE.replace("m_p = [0.24]", "m_p = [0.24, -0.1]"), "experiment.e.m_p[1]"),
+    ("k_coup > 1", BASE.replace('["pd"]', '["mcg/coop"]') + "k_coup = [1.5]\n", "experiment.e.k_coup[0]"),
+    ("zero seeds", BASE.replace("seeds = 1", "seeds = 0"), "sweep.seeds"),
+    ("empty grid", BASE.replace("l_p = [1.15]", "l_p = []"), "experiment.e.l_p"),
+    ("unknown controller", BASE.replace('["pd"]', '["lqr"]'), "experiment.e.controllers[0]"),
+    ("malformed toml", BASE.replace("[sweep]", "[sweep"), "malformed TOML"),
+    ("no experiment", BASE.split("[[experiment]]")[0], "experiment"),
+    ("horizon before window", BASE.replace("horizon_s = 5.0", "horizon_s = 2.0"), "experiment.e.horizon_s"),
+    ("grid too big", BASE.replace("m_p = [0.24]", f"m_p = {[round(0.1 + i * 1e-4, 5) for i in range(3000)]}")
+     .replace("l_p = [1.15]", f"l_p = {[round(0.5 + i * 1e-3, 4) for i in range(2000)]}"), "experiment: the grid"),
+]
+
+
+@pytest.mark.parametrize("label,text,field", BAD, ids=[b[0] for b in BAD])
+def test_invalid_spec_exits_2_naming_the_field(tmp_path, capsys, label, text, field):
+    rc = cli.main(["sweep", str(_write(tmp_path, text)), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and err[0].startswith("quadarm: error: ") and field in err[0], err
+    assert not (tmp_path / "out" / "rows").exists()
+
+
+def test_shipped_specs_expand_to_the_rows_they_imply():
+    quick = spec.load(ROOT / "sweeps" / "quick.toml")
+    # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; brake: 2 x 1 point x 2 seeds
+    assert len(spec.expand(quick)) == spec.n_rows(quick) == 12 + 8 + 4
+    paper = spec.load(ROOT / "sweeps" / "paper.toml")
+    k = 5
+    expected = 32 * (2 + 2 * 3 + (1 + 2 * k) + 9 * (1 + k) + 6 * (1 + 3 * k)) + 8 * 25 * (2 + 2 * 1) + 8 * 5 * k * 2
+    rows = spec.expand(paper)
+    assert len(rows) == spec.n_rows(paper) == expected
+    assert set(rows.loc[rows.controller == "pd", "k_coup"]) == {0.0}
+    assert sorted(set(rows.loc[rows["mode"] == "coop", "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert not rows.duplicated([c for c in rows.columns if c != "row"]).any()
+
+
+def test_other_spec_in_out_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    s1 = spec.parse(BASE)
+    engine._check_out(out, s1, engine.spec_hash(s1), 1, 1)
+    s2 = _write(tmp_path, BASE.replace("m_p = [0.24]", "m_p = [0.30]"))
+    assert cli.main(["sweep", str(s2), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "out:" in err and "another spec" in err
+
+
+# ---------------------------------------------------------------------------------------------- rows
+def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_path, monkeypatch):
+    """Three pd rows in one chunk; the third has destabilizing attitude gains (a test hook)."""
+    from mjx_quadarm.single import run
+
+    s = spec.parse(BASE.replace("m_p = [0.24]", "m_p = [0.24, 0.50]"))
+    rows = spec.expand(s)
+    bad = rows.iloc[[1]].assign(row=2, k_coup=0.5)  # pd ignores k_coup: it marks the sabotaged row
+    rows = pd.concat([rows, bad], ignore_index=True)
+    real = C.default_gains
+
+    def gains(name, k_coup=1.0):
+        g = real(name, k_coup)
+        return g._replace(kp_att=-20.0 * g.kp_att) if k_coup == 0.5 else g
+
+    monkeypatch.setattr(C, "default_gains", gains)
+    res = engine.sweep(s, tmp_path / "out", progress=False, _rows=rows).rows
+    assert list(res["status"]) == ["ok", "ok", "diverged"]
+    assert np.isfinite(res["status_time_s"].iloc[2])
+    monkeypatch.setattr(C, "default_gains", real)
+    for i, m in ((0, 0.24), (1, 0.50)):
+        single, _ = run("figure8", "pd", "none", 1.0, m, 1.15, 1.5, "tendon", horizon_s=5.0)
+        assert res["status"].iloc[i] == single["status"] == "ok"
+        for col in ("rms_error_m", "rms_swing_deg", "max_swing_deg", "max_swing_all_deg", "max_roll_deg",
+                    "max_pitch_deg", "tendon_stretch_max", "true_mp", "true_lp", "n_steps", "horizon_s"):
+            np.testing.assert_allclose(res[col].iloc[i], single[col], rtol=1e-4, atol=2e-6, err_msg=col)  # stretch ~1e-5 m: float32 ulps
+
+
+def test_a_seed_reproduces_exactly(tmp_path):
+    text = MC_SPEC.replace("chunk_size = 2", "chunk_size = 1").replace("m_p = [0.10, 0.50]", "m_p = [0.24]")
+    a = engine.sweep(spec.parse(text.replace("seeds = 2", "seeds = 3")), tmp_path / "a", progress=False).rows
+    b = engine.sweep(spec.parse(text.replace("seeds = 2", "seeds = [2]")), tmp_path / "b", progress=False).rows
+    assert len(a) == 3 and len(b) == 1
+    pd.testing.assert_frame_equal(_results(a.iloc[[2]]).drop(columns="row"), _results(b).drop(columns="row"))
+    assert len(set(a["true_mp"])) == 3 and len(set(a["rms_error_m"])) == 3  # seeds differ
+
+
+# ---------------------------------------------------------------------------------------------- resume, devices
+@pytest.fixture(scope="module")
+def mc_reference(tmp_path_factory):
+    """The Monte-Carlo spec run uninterrupted, in this process, on one device."""
+    d = tmp_path_factory.mktemp("mc")
+    path = d / "mc.toml"
+    path.write_text(MC_SPEC)
+    return path, engine.sweep(spec.load(path), d / "ref", progress=False).rows
+
+
+def test_kill_9_then_rerun_equals_an_uninterrupted_run(tmp_path, mc_reference, capsys):
+    path, ref = mc_reference
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mjx_quadarm.cli", "sweep", str(path), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = out / "rows" / "chunk-00000.parquet"
+    t0 = time.time()
+    while not first.exists() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = sorted((out / "rows").glob("chunk-*.parquet"))
+    assert first.exists(), proc.stderr.read().decode()[-2000:]
+    assert len(done) < 2, "the sweep finished before it could be killed; lengthen the spec"
+    rerun = subprocess.run(cmd, env=_env(), capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert "computed 2 rollouts" in rerun.stdout  # only the missing chunk
+    got = engine.load_rows(out)
+    pd.testing.assert_frame_equal(_results(got), _results(ref))
+    assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 0  # a second call does no work
+    assert "nothing to do" in capsys.readouterr().out
+
+
+def test_four_cpu_devices_give_the_rows_of_one(tmp_path, mc_reference):
+    path, ref = mc_reference
+    out = tmp_path / "out4"
+    flags = "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
+    code = ("import jax, sys; from mjx_quadarm import engine, spec; assert len(jax.local_devices()) == 4;"
+            f"engine.sweep(spec.load({str(path)!r}), {str(out)!r}, progress=False)")
+    r = subprocess.run([sys.executable, "-c", code], env=_env(XLA_FLAGS=flags), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = engine.load_rows(out)
+    assert set(got["n_devices"]) == {4} and set(ref["n_devices"]) == {1}
+    a, b = _results(got), _results(ref)
+    num = [c for c in a.columns if pd.api.types.is_float_dtype(a[c])]
+    pd.testing.assert_frame_equal(a.drop(columns=num), b.drop(columns=num))
+    np.testing.assert_allclose(a[num].to_numpy(float), b[num].to_numpy(float), rtol=1e-5, atol=1e-7)
+
+
+def test_memory_budget_too_small_is_one_line_exit_2(tmp_path, capsys):
+    p = _write(tmp_path, BASE.replace("chunk_size = 4", "chunk_size = 4\nmemory_budget_mb = 0.001"))
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sweep.memory_budget_mb" in err[0]
