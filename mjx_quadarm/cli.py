@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 
 class UsageError(Exception):
@@ -82,6 +83,55 @@ def _cmd_sweep(args) -> int:
     print(engine.format_table(engine.summary(rows)))
     n_missing = res.n_rows - len(rows)
     print(f"\n{len(rows)} of {res.n_rows} rows under {args.out}/rows" + (f" ({n_missing} missing)" if n_missing else ""))
+    if not rows.empty:
+        import json
+
+        from analysis.tables import build_tables
+
+        manifest = json.loads((Path(args.out) / engine.MANIFEST).read_text())
+        for t in build_tables(rows, manifest):
+            print("\n" + t.markdown())
+    return 0
+
+
+def _load_dir(path):
+    import analysis
+
+    try:
+        return analysis.load(path)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _cmd_tables(args) -> int:
+    from analysis.tables import build_tables, write_tables
+
+    rows, manifest = _load_dir(args.dir)
+    tables = build_tables(rows, manifest)
+    if not tables:
+        raise UsageError(f"dir: {args.dir} has no experiment named table5 ... table9")
+    paths = write_tables(tables, args.out)
+    for t in tables:
+        print(t.markdown() + "\n")
+    print(f"wrote {len(paths)} files under {args.out}")
+    return 0
+
+
+def _cmd_heatmaps(args) -> int:
+    from analysis import plots
+
+    rows, _ = _load_dir(args.dir)
+    paths = plots.heatmaps(rows, args.out) + plots.distributions(rows, args.out)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from analysis.report import write_report
+
+    _load_dir(args.dir)
+    print(f"wrote {write_report(args.dir)}")
     return 0
 
 
@@ -161,6 +211,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("tables", help="rebuild the paper's Tables 5-9 from a sweep folder (Markdown and CSV)")
+    p.add_argument("dir", help="sweep folder (the --out of quadarm sweep)")
+    p.add_argument("--out", required=True, help="output folder for table*.md and table*.csv")
+    p.set_defaults(func=_cmd_tables)
+
+    p = sub.add_parser("heatmaps", help="robustness heatmaps and Monte-Carlo distributions of a sweep folder (PNG)")
+    p.add_argument("dir", help="sweep folder")
+    p.add_argument("--out", required=True, help="output folder for the PNG files")
+    p.set_defaults(func=_cmd_heatmaps)
+
+    p = sub.add_parser("report", help="write DIR/REPORT.md: tables, figures, the paper's claims against our numbers")
+    p.add_argument("dir", help="sweep folder")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="closed-loop steps/s vs batch size, physics-only MJX and a MuJoCo-C CPU baseline")
     p.add_argument("--plants", default="tendon,rigid", help="comma-separated plants (default: tendon,rigid)")

@@ -112,8 +112,9 @@ def test_invalid_spec_exits_2_naming_the_field(tmp_path, capsys, label, text, fi
 
 def test_shipped_specs_expand_to_the_rows_they_imply():
     quick = spec.load(ROOT / "sweeps" / "quick.toml")
-    # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; brake: 2 x 1 point x 2 seeds
-    assert len(spec.expand(quick)) == spec.n_rows(quick) == 12 + 8 + 4
+    # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; coupling: 2 speeds x 2 k_coup;
+    # brake: 2 x 1 point x 2 seeds
+    assert len(spec.expand(quick)) == spec.n_rows(quick) == 12 + 8 + 4 + 4
     paper = spec.load(ROOT / "sweeps" / "paper.toml")
     k = 5
     expected = 32 * (2 + 2 * 3 + (1 + 2 * k) + 9 * (1 + k) + 6 * (1 + 3 * k)) + 8 * 25 * (2 + 2 * 1) + 8 * 5 * k * 2

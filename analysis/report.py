@@ -1,0 +1,135 @@
+"""``DIR/REPORT.md``: the rebuilt tables, the figures, and where the paper's claims hold in our numbers.
+
+The claims are checked from our table cells only (Monte-Carlo means); a claim whose table is
+not in the sweep is listed as not measured. Verdicts: ``agrees`` (our range lies inside the
+claimed one), ``partly`` (the ranges overlap), ``disagrees`` (they do not).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import load, plots
+from .tables import Table, build_tables, improvement, write_tables
+
+
+def _verdict(lo: float, hi: float, c_lo: float, c_hi: float) -> str:
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "not measured"
+    if lo >= c_lo and hi <= c_hi:
+        return "agrees"
+    if hi >= c_lo and lo <= c_hi:
+        return "partly"
+    return "disagrees"
+
+
+def _ours(t: Table, column_prefix: str = "", column: str | None = None) -> pd.DataFrame:
+    d = t.long[t.long["source"] == "ours"]
+    if column is not None:
+        return d[d["column"] == column]
+    return d[d["column"].str.startswith(column_prefix)]
+
+
+def claims(tables: dict[int, Table]) -> list[str]:
+    """One factual line per claim of the paper, from our numbers."""
+    lines = []
+    # 1. settling-time reduction of coop vs none, Table 9
+    if 9 in tables:
+        v = _ours(tables[9], column="Settling [s] Coop vs None")["mean"].to_numpy(float)
+        v = v[np.isfinite(v)]
+        lo, hi = (v.min(), v.max()) if len(v) else (np.nan, np.nan)
+        lines.append(f"**44–70 % settling-time reduction (cooperative vs none, Table 9):** ours {lo:.0f} to {hi:.0f} % "
+                     f"over {len(v)} rows — {_verdict(lo, hi, 44, 70)}.")
+    else:
+        lines.append("**44–70 % settling-time reduction (Table 9):** not measured (no experiment `table9`).")
+    # 2. peak swing reduction vs pd, Tables 6 and 7
+    red = []
+    if 6 in tables:
+        red += [("Table 6 mcg/none", x) for x in _ours(tables[6], column="Advantage Swing")["mean"]]
+    if 7 in tables:
+        d = _ours(tables[7], column="Max swing [deg]").set_index("row")["mean"]
+        if "PD No Arm" in d:
+            for label in ("MCG-FBL No Arm", "MCG-FBL With Arm"):
+                if label in d:
+                    red.append((f"Table 7 {label}", improvement(d["PD No Arm"], d[label])))
+    vals = np.array([x for _, x in red], float)
+    vals = vals[np.isfinite(vals)]
+    if len(vals):
+        detail = "; ".join(f"{k} {x:.1f} %" for k, x in red)
+        lines.append(f"**40–57 % peak-swing reduction vs pd:** ours {vals.min():.1f} to {vals.max():.1f} % ({detail}) — "
+                     f"{_verdict(vals.min(), vals.max(), 40, 57)}.")
+    else:
+        lines.append("**40–57 % peak-swing reduction vs pd:** not measured (no experiment `table6` or `table7`).")
+    # 3. ordering coop < uav < arm
+    order = []
+    if 9 in tables:
+        for short in ("Settling [s]", "Max swing [deg]"):
+            d = _ours(tables[9], column_prefix=short).pivot_table(index="row", columns="column", values="mean")
+            cols = {m: f"{short} {m}" for m in ("Coop", "UAV", "ARM")}
+            if all(c in d for c in cols.values()):
+                ok = (d[cols["Coop"]] < d[cols["UAV"]]) & (d[cols["UAV"]] < d[cols["ARM"]])
+                order.append(f"Table 9 {short.split(' [')[0].lower()}: coop < uav < arm in {int(ok.sum())} of {len(d)} rows")
+    if 7 in tables:
+        d = _ours(tables[7], column="Max swing [deg]").set_index("row")["mean"]
+        if {"MCG-FBL No Arm", "MCG-FBL With Arm"} <= set(d.index):
+            a, b = d["MCG-FBL With Arm"], d["MCG-FBL No Arm"]
+            rel = "≈" if abs(a - b) < 0.005 else ("<" if a < b else ">")
+            order.append(f"Table 7 max swing: coop {a:.2f} deg {rel} uav {b:.2f} deg (difference {a - b:+.2g} deg)")
+    lines.append("**Cooperative better than UAV-only better than arm-only:** " +
+                 ("; ".join(order) + "." if order else "not measured (no experiment `table7` or `table9`)."))
+    # 4. mass invariance of mcg, Table 8 at l_p = 1.15
+    if 8 in tables:
+        d = _ours(tables[8], column_prefix="")
+        d = d[d["row"].str.endswith(", 1.15)")]
+        spread = {}
+        for ctrl in ("PD", "MCG-FBL"):
+            v = d.loc[d["column"] == f"{ctrl} RMS [m]", "mean"].to_numpy(float)
+            spread[ctrl] = 100 * (v.max() - v.min()) / v.mean() if len(v) >= 2 else np.nan
+        lines.append(f"**Mass-invariant mcg performance (Table 8, l_p = 1.15 m):** rms error spread over m_p "
+                     f"(max − min)/mean: mcg/coop {spread['MCG-FBL']:.0f} %, pd {spread['PD']:.0f} % (paper: about 4 % "
+                     f"and 27 %) — " + ("mcg varies less than pd." if spread["MCG-FBL"] < spread["PD"]
+                                       else "mcg does not vary less than pd."))
+    else:
+        lines.append("**Mass-invariant mcg performance (Table 8):** not measured (no experiment `table8`).")
+    return lines
+
+
+def write_report(sweep_dir: str | Path) -> Path:
+    """Tables (Markdown, CSV), figures (PNG) and ``REPORT.md`` under ``sweep_dir``."""
+    from mjx_quadarm.engine import format_table, summary
+
+    d = Path(sweep_dir)
+    rows, manifest = load(d)
+    tables = build_tables(rows, manifest)
+    write_tables(tables, d / "tables")
+    figs = plots.heatmaps(rows, d / "figures") + plots.distributions(rows, d / "figures")
+    status = rows["status"].value_counts().to_dict()
+    first = rows.iloc[0]
+    n_expected = manifest.get("n_rows", len(rows)) if manifest else len(rows)
+    lines = [f"# Sweep report: {manifest.get('name', d.name) if manifest else d.name}", "",
+             f"Rows: {len(rows)} of {n_expected} ({n_expected - len(rows)} missing); status: "
+             + ", ".join(f"{k} {v}" for k, v in sorted(status.items())) + ".",
+             f"Config hash `{first['config_hash']}`, package {first['package_version']}, commit `{first['git_commit']}`, "
+             f"jax {first['jax_version']}, mujoco {first['mujoco_version']}, mjx {first['mjx_version']}, device "
+             f"`{first['device_kind']}` ({int(first['n_devices'])}), plant `{first['plant']}`; "
+             f"report written {time.strftime('%Y-%m-%d')}.", "",
+             "Cells: our Monte-Carlo mean ± 95 % interval (Student t over the seeds), the paper's value beside it. "
+             "Diverged rollouts are left out of the means and counted; `[used/expected]` marks a cell with fewer "
+             "rollouts than seeds.", "",
+             "## Where the paper's claims hold in these numbers", ""]
+    lines += [f"- {c}" for c in claims({t.number: t for t in tables})]
+    lines += ["", "## Tables", ""]
+    if not tables:
+        lines.append("No experiment named `table5` … `table9` in this sweep.")
+    for t in tables:
+        lines += [t.markdown(), ""]
+    lines += ["## All experiments", "", format_table(summary(rows)), "", "## Figures", ""]
+    for f in figs:
+        lines += [f"![{f.stem}](figures/{f.name})", ""]
+    path = d / "REPORT.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
