@@ -64,6 +64,24 @@ def claims(tables: dict[int, Table]) -> list[str]:
                      f"{_verdict(vals.min(), vals.max(), 40, 57)}.")
     else:
         lines.append("**40–57 % peak-swing reduction vs pd:** not measured (no experiment `table6` or `table7`).")
+    # 2b. tracking-error reduction vs pd, Tables 6 and 7 (the paper: 23.3-28.8 % and 22.8 %)
+    red = []
+    if 6 in tables:
+        red += [("Table 6 mcg/none", x) for x in _ours(tables[6], column="Advantage RMS")["mean"]]
+    if 7 in tables:
+        d = _ours(tables[7], column="RMS error [m]").set_index("row")["mean"]
+        if "PD No Arm" in d:
+            red += [(f"Table 7 {k}", improvement(d["PD No Arm"], d[k])) for k in ("MCG-FBL No Arm", "MCG-FBL With Arm")
+                    if k in d]
+    vals = np.array([x for _, x in red], float)
+    vals = vals[np.isfinite(vals)]
+    if len(vals):
+        detail = "; ".join(f"{k} {x:.1f} %" for k, x in red)
+        lines.append(f"**22.8–28.8 % rms tracking-error reduction vs pd (Tables 6, 7):** ours {vals.min():.1f} to "
+                     f"{vals.max():.1f} % ({detail}) — {_verdict(vals.min(), vals.max(), 22.8, 28.8)}.")
+    else:
+        lines.append("**22.8–28.8 % rms tracking-error reduction vs pd:** not measured (no experiment `table6` or "
+                     "`table7`).")
     # 3. ordering coop < uav < arm
     order = []
     if 9 in tables:
@@ -122,6 +140,9 @@ def write_report(sweep_dir: str | Path) -> Path:
              "rollouts than seeds.", "",
              "## Where the paper's claims hold in these numbers", ""]
     lines += [f"- {c}" for c in claims({t.number: t for t in tables})]
+    lines += ["", "Our readings where the paper is silent, and the likely causes of the disagreements (gains the "
+              "paper does not give, the WLS allocation that puts the coop correction on the platform, the "
+              "figure-8 entry transient), are in `docs/controllers.md`; the Monte-Carlo model is in `docs/sweeps.md`."]
     lines += ["", "## Tables", ""]
     if not tables:
         lines.append("No experiment named `table5` … `table9` in this sweep.")

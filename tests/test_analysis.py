@@ -118,8 +118,10 @@ def test_table9_and_claims(synthetic):
     assert "ours 50 to 50 %" in lines[0] and "agrees" in lines[0]
     # swing reductions vs pd: Table 6 50 %, Table 7 uav 100(43-30)/43 = 30.2 %, coop 53.5 % -> partly inside 40-57
     assert "30.2 to 53.5 %" in lines[1] and "partly" in lines[1]
-    assert "coop < uav < arm in 1 of 1 rows" in lines[2]
-    assert "mcg/coop 0 %, pd 33 %" in lines[3] and "mcg varies less than pd" in lines[3]
+    # rms reductions: Table 6 50 %; Table 7 rows have rms 1.0 everywhere -> 0 % -> partly inside 22.8-28.8
+    assert "0.0 to 50.0 %" in lines[2] and "partly" in lines[2]
+    assert "coop < uav < arm in 1 of 1 rows" in lines[3]
+    assert "mcg/coop 0 %, pd 33 %" in lines[4] and "mcg varies less than pd" in lines[4]
 
 
 def test_paper_csv_has_every_table():
