@@ -331,16 +331,24 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         try:
             for c in mine:
                 group_rows = by_group[c.group]
+                t_compile = 0.0
                 if c.group not in compiled:
                     bar.set_description(f"{spec.name} {c.group} compiling")
                     want = min(spec.chunk_size, len(group_rows))
                     if local[0].platform == "cpu":
                         want = min(want, CPU_MAX_BATCH * len(local))
+                    t0 = time.perf_counter()
                     compiled[c.group] = compile_group(plant, spec, group_rows, local, want, budget)
+                    t_compile = time.perf_counter() - t0
                 bar.set_description(f"{spec.name} {c.group}")
                 t0 = time.perf_counter()
-                steps_done += _run_chunk(compiled[c.group], rows.loc[c.rows], spec, prov, out, c)
-                t_sim += time.perf_counter() - t0
+                n_steps = _run_chunk(compiled[c.group], rows.loc[c.rows], spec, prov, out, c)
+                dt = time.perf_counter() - t0
+                steps_done, t_sim = steps_done + n_steps, t_sim + dt
+                if not progress:  # a log line per chunk instead of the bar
+                    print(f"chunk {c.index}: {c.group}, {len(c.rows)} rollouts, batch {compiled[c.group].batch}, "
+                          f"compile {t_compile:.1f} s, run {dt:.1f} s, {n_steps / dt:.3g} steps/s", file=sys.stderr,
+                          flush=True)
                 bar.update(len(c.rows))
                 bar.set_postfix_str(f"{steps_done / t_sim:.3g} steps/s")
         finally:
