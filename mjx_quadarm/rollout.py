@@ -72,6 +72,22 @@ def initial_q(dtype=jnp.float32):
     return jnp.zeros(10, dtype).at[0:3].set(jnp.asarray(traj.P_INITIAL, dtype))
 
 
+def attitude_feedforward(scenario: traj.Scenario, sp: traj.ScenarioParams, model: VehicleParams, t,
+                         enabled: bool = True) -> AttitudeFF:
+    """Desired body rate and its derivative of the attitude the reference acceleration demands (mcg)."""
+    dtype = jnp.asarray(t).dtype
+    if not enabled:
+        z = jnp.zeros(3, dtype)
+        return AttitudeFF(z, z)
+    g_vec = model.g * jnp.array([0.0, 0.0, 1.0], dtype)
+
+    def R_d_of_t(tt):
+        r = traj.reference(scenario, sp, tt)
+        return desired_rotation(r.a + g_vec, r.yaw)
+
+    return AttitudeFF(*feedforward_rates(R_d_of_t, t))
+
+
 def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_steps: int,
                  record_every: int | None = None, noise: bool = False, gusts: bool = False):
     """Build ``rollout(plant_params, model, gains, sp, extras=None) -> (MetricsCarry, samples | None)``.
@@ -96,18 +112,9 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
         dtype = jnp.zeros(()).dtype  # float32 unless the caller enabled x64
         window = tuple(jnp.asarray(w, dtype) for w in traj.window(scenario, sp))
         lp_true = plant_params.vehicle.lp
-        g_vec = model.g * jnp.array([0.0, 0.0, 1.0], dtype)
 
         def attitude_ff(t):
-            if not needs_ff:
-                z = jnp.zeros(3, dtype)
-                return AttitudeFF(z, z)
-
-            def R_d_of_t(tt):
-                r = traj.reference(scenario, sp, tt)
-                return desired_rotation(r.a + g_vec, r.yaw)
-
-            return AttitudeFF(*feedforward_rates(R_d_of_t, t))
+            return attitude_feedforward(scenario, sp, model, t, needs_ff)
 
         def step(carry, k):
             state, mc = carry

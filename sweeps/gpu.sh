@@ -22,6 +22,7 @@ if [ "$what" = sweep ] || [ "$what" = all ]; then
   timeout --signal=INT -k 40 "$budget" python3 -m mjx_quadarm.cli sweep sweeps/paper.toml --out out/paper --no-progress \
     2>&1 | tee "$OUT/sweep.log"
   echo "sweep call: $(( $(date +%s) - start )) s" | tee -a "$OUT/sweep.log"
+  python3 -m mjx_quadarm.cli report out/paper 2>&1 | tail -1 | tee -a "$OUT/sweep.log"
   tar -czf "$OUT/paper.tar.gz" -C out paper
 fi
 if [ "$what" = bench ] || [ "$what" = all ]; then
