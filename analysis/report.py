@@ -34,6 +34,26 @@ def _ours(t: Table, column_prefix: str = "", column: str | None = None) -> pd.Da
     return d[d["column"].str.startswith(column_prefix)]
 
 
+def _reduction_vs_pd(tables: dict[int, Table], t6_column: str, t7_column: str, claim: str, where: str,
+                     c_lo: float, c_hi: float) -> str:
+    """Our reductions vs pd: Table 6's advantage column and Table 7's mcg rows against its pd row."""
+    red = []
+    if 6 in tables:
+        red += [("Table 6 mcg/none", x) for x in _ours(tables[6], column=t6_column)["mean"]]
+    if 7 in tables:
+        d = _ours(tables[7], column=t7_column).set_index("row")["mean"]
+        if "PD No Arm" in d:
+            red += [(f"Table 7 {k}", improvement(d["PD No Arm"], d[k])) for k in ("MCG-FBL No Arm", "MCG-FBL With Arm")
+                    if k in d]
+    vals = np.array([x for _, x in red], float)
+    vals = vals[np.isfinite(vals)]
+    if not len(vals):
+        return f"{claim}:** not measured (no experiment `table6` or `table7`)."
+    detail = "; ".join(f"{k} {x:.1f} %" for k, x in red)
+    return (f"{claim}{where}:** ours {vals.min():.1f} to {vals.max():.1f} % ({detail}) — "
+            f"{_verdict(vals.min(), vals.max(), c_lo, c_hi)}.")
+
+
 def claims(tables: dict[int, Table]) -> list[str]:
     """One factual line per claim of the paper, from our numbers."""
     lines = []
@@ -46,42 +66,11 @@ def claims(tables: dict[int, Table]) -> list[str]:
                      f"over {len(v)} rows — {_verdict(lo, hi, 44, 70)}.")
     else:
         lines.append("**44–70 % settling-time reduction (Table 9):** not measured (no experiment `table9`).")
-    # 2. peak swing reduction vs pd, Tables 6 and 7
-    red = []
-    if 6 in tables:
-        red += [("Table 6 mcg/none", x) for x in _ours(tables[6], column="Advantage Swing")["mean"]]
-    if 7 in tables:
-        d = _ours(tables[7], column="Max swing [deg]").set_index("row")["mean"]
-        if "PD No Arm" in d:
-            for label in ("MCG-FBL No Arm", "MCG-FBL With Arm"):
-                if label in d:
-                    red.append((f"Table 7 {label}", improvement(d["PD No Arm"], d[label])))
-    vals = np.array([x for _, x in red], float)
-    vals = vals[np.isfinite(vals)]
-    if len(vals):
-        detail = "; ".join(f"{k} {x:.1f} %" for k, x in red)
-        lines.append(f"**40–57 % peak-swing reduction vs pd:** ours {vals.min():.1f} to {vals.max():.1f} % ({detail}) — "
-                     f"{_verdict(vals.min(), vals.max(), 40, 57)}.")
-    else:
-        lines.append("**40–57 % peak-swing reduction vs pd:** not measured (no experiment `table6` or `table7`).")
-    # 2b. tracking-error reduction vs pd, Tables 6 and 7 (the paper: 23.3-28.8 % and 22.8 %)
-    red = []
-    if 6 in tables:
-        red += [("Table 6 mcg/none", x) for x in _ours(tables[6], column="Advantage RMS")["mean"]]
-    if 7 in tables:
-        d = _ours(tables[7], column="RMS error [m]").set_index("row")["mean"]
-        if "PD No Arm" in d:
-            red += [(f"Table 7 {k}", improvement(d["PD No Arm"], d[k])) for k in ("MCG-FBL No Arm", "MCG-FBL With Arm")
-                    if k in d]
-    vals = np.array([x for _, x in red], float)
-    vals = vals[np.isfinite(vals)]
-    if len(vals):
-        detail = "; ".join(f"{k} {x:.1f} %" for k, x in red)
-        lines.append(f"**22.8–28.8 % rms tracking-error reduction vs pd (Tables 6, 7):** ours {vals.min():.1f} to "
-                     f"{vals.max():.1f} % ({detail}) — {_verdict(vals.min(), vals.max(), 22.8, 28.8)}.")
-    else:
-        lines.append("**22.8–28.8 % rms tracking-error reduction vs pd:** not measured (no experiment `table6` or "
-                     "`table7`).")
+    # 2. peak-swing and 2b. tracking-error reduction vs pd, Tables 6 and 7
+    lines.append(_reduction_vs_pd(tables, "Advantage Swing", "Max swing [deg]", "**40–57 % peak-swing reduction vs pd",
+                                  "", 40, 57))
+    lines.append(_reduction_vs_pd(tables, "Advantage RMS", "RMS error [m]",
+                                  "**22.8–28.8 % rms tracking-error reduction vs pd", " (Tables 6, 7)", 22.8, 28.8))
     # 3. ordering coop < uav < arm
     order = []
     if 9 in tables:
