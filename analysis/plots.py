@@ -114,10 +114,14 @@ def heatmaps(rows: pd.DataFrame, out: str | Path) -> list[Path]:
                                        f"(×n: diverged rollouts left out)", out / f"heatmap_{exp}_mass_length_{m}.png")
                     paths += [p] if p else []
         coupled = r[(r["controller"] == "mcg") & (r["mode"] != "none")]
+        tuned = r[r["controller"] == "tuned"]
         for (mp, lp), rp in coupled.groupby(["m_p", "l_p"]):
             if rp["speed"].nunique() >= 2 and rp["k_coup"].nunique() >= 2:
+                rt = tuned[np.isclose(tuned["m_p"], mp) & np.isclose(tuned["l_p"], lp)]
+                panels = [(variant("mcg", md), g) for md, g in rp.groupby("mode", sort=False)]
+                panels += [(f"tuned/{md} (its k_coup)", g) for md, g in rt.groupby("mode", sort=False)]
                 for m in metrics:
-                    p = heatmap_figure([(variant("mcg", md), g) for md, g in rp.groupby("mode", sort=False)],
+                    p = heatmap_figure(panels,
                                        "speed", "k_coup", "speed v [m/s]", "coupling gain k_coup [-]", m,
                                        f"{exp}: {scen}, m_p = {mp:g} kg, l_p = {lp:g} m\nMonte-Carlo mean over seeds "
                                        f"(×n: diverged rollouts left out)",

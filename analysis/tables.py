@@ -8,8 +8,10 @@ the spec's seeds): such a cell shows ``[used/expected]``. ``left_domain`` rollou
 
 Table N is built from the experiment named ``tableN`` (as in ``sweeps/paper.toml``); a table
 whose experiment is absent is skipped. Modes with a coupling gain use ``k_coup = 1`` (the
-paper's setting); a table of several k_coup values shows only that one. Improvement columns
-are the paper's: ``100 (baseline - ours) / baseline`` of the two means.
+paper's setting); a table of several k_coup values shows only that one. Rows of the controller
+variant ``tuned`` (our gradient-tuned gains, with their own k_coup) get their own row or
+column, marked "(ours)" / "Tuned", with no paper value. Improvement columns are the paper's:
+``100 (baseline - ours) / baseline`` of the two means.
 """
 
 from __future__ import annotations
@@ -134,6 +136,9 @@ class _Builder:
             r = r[np.isclose(r[col].astype(float), float(v))]
         return r
 
+    def has(self, controller: str, mode: str) -> bool:
+        return bool(((self.rows["controller"] == controller) & (self.rows["mode"] == mode)).any())
+
     def ours(self, row: str, column: str, controller: str, mode: str, metric: str, **grid) -> Cell:
         sel = self.select(controller, mode, **grid)
         c = cell(sel, metric, self.n_seeds)
@@ -219,7 +224,9 @@ def table6(b: _Builder) -> pd.DataFrame:
 
 def table7(b: _Builder) -> pd.DataFrame:
     out = []
-    for label, c, m in (("PD No Arm", "pd", "none"), ("MCG-FBL No Arm", "mcg", "uav"), ("MCG-FBL With Arm", "mcg", "coop")):
+    variants = [("PD No Arm", "pd", "none"), ("MCG-FBL No Arm", "mcg", "uav"), ("MCG-FBL With Arm", "mcg", "coop")]
+    variants += [(f"Tuned MCG-FBL {m} (ours)", "tuned", m) for m in ("uav", "coop") if b.has("tuned", m)]
+    for label, c, m in variants:
         rec = {"Control approach": label}
         for metric, short, fmt in (("rms_error_m", "RMS error [m]", ".3f"), ("max_swing_deg", "Max swing [deg]", ".2f")):
             rec[f"{short} (ours)"] = b.ours(label, short, c, m, metric).text(fmt)
@@ -244,6 +251,9 @@ def table8(b: _Builder) -> pd.DataFrame:
                 rec[f"{col} {short} (ours)"] = b.ours(row, f"{col} {short}", c, m, metric, m_p=mp, l_p=lp).text(fmt)
                 rec[f"{col} {short} (paper)"] = _fmt(b.theirs(row, f"{col} {short}", paper_value(
                     b.paper, 8, c, m, metric, m_p=mp, l_p=lp)), "g")
+            if b.has("tuned", "coop"):
+                rec[f"Tuned {short} (ours)"] = b.ours(row, f"Tuned {short}", "tuned", "coop", metric, m_p=mp,
+                                                      l_p=lp).text(fmt)
         out.append(rec)
     return pd.DataFrame(out)
 
@@ -262,6 +272,9 @@ def table9(b: _Builder) -> pd.DataFrame:
                 pv = b.theirs(row, f"{short} {label}", paper_value(b.paper, 9, "mcg", mode, metric, m_p=mp, l_p=lp,
                                                                    speed=v))
                 rec[f"{short} {label}"] = f"{cc.text(fmt)} ({_fmt(pv, 'g')})"
+            if b.has("tuned", "coop"):
+                rec[f"{short} Tuned coop"] = b.ours(row, f"{short} Tuned coop", "tuned", "coop", metric, m_p=mp,
+                                                    l_p=lp, speed=v).text(fmt)
             pv_none = paper_value(b.paper, 9, "mcg", "none", metric, m_p=mp, l_p=lp, speed=v)
             pv_coop = paper_value(b.paper, 9, "mcg", "coop", metric, m_p=mp, l_p=lp, speed=v)
             imp = b.derived(row, f"{short} Coop vs None", improvement(means["none"], means["coop"]))

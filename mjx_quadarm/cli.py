@@ -43,7 +43,7 @@ def _cmd_run(args) -> int:
 
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
-                     args.plant, args.out, plot=not args.no_plot, horizon_s=args.horizon)
+                     args.plant, args.out, plot=not args.no_plot, horizon_s=args.horizon, gains=args.gains)
     except ValueError as e:
         raise UsageError(str(e)) from None
     keys = ("status", "rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg",
@@ -91,6 +91,36 @@ def _cmd_sweep(args) -> int:
         manifest = json.loads((Path(args.out) / engine.MANIFEST).read_text())
         for t in build_tables(rows, manifest):
             print("\n" + t.markdown())
+    return 0
+
+
+def _cmd_tune(args) -> int:
+    from . import engine
+    from .spec import SpecError
+    from .tuner import tune_and_evaluate
+
+    engine.enable_compile_cache()
+    try:
+        result, res, held, path = tune_and_evaluate(args.spec, args.out, progress=not args.no_progress,
+                                                    devices=args.devices)
+    except (SpecError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    except KeyboardInterrupt:
+        print(f"quadarm: interrupted; a finished tuning and finished chunks are kept under {args.out}; rerun the same "
+              f"command to resume", file=sys.stderr)
+        return 130
+    info = result.info
+    print((f"reused the tuning under {args.out}/tuning: " if result.reused else "tuned: ") +
+          f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (step {info['best_step']} of "
+          f"{len(result.history) - 1}), {info['seconds_per_step_median']:.2f} s per optimizer step on "
+          f"{info['device']}")
+    from analysis.tuning import heldout_loss_table, heldout_metrics
+
+    print(engine.format_table(heldout_loss_table(held)))
+    metrics, _ = heldout_metrics(res.rows)
+    print()
+    print(engine.format_table(metrics))
+    print(f"\nwrote {args.out}/tuning/gains.toml and {path}")
     return 0
 
 
@@ -154,7 +184,7 @@ def _cmd_bench(args) -> int:
     for p in plants:
         if p not in {k.value for k in PlantKind}:
             raise UsageError(f"plants: unknown plant {p!r}; choose from tendon, rigid")
-    if args.controller not in {c.value for c in ControllerName}:
+    if args.controller not in {ControllerName.PD.value, ControllerName.MCG.value}:
         raise UsageError(f"controller: unknown controller {args.controller!r}; choose from pd, mcg")
     if args.mode not in {m.value for m in SwingMode} or (args.controller == "pd" and args.mode != "none"):
         raise UsageError(f"mode: {args.mode!r} is not a swing mode of {args.controller!r}")
@@ -189,8 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="simulate one vehicle in one scenario and write metrics, time series, figure")
     p.add_argument("--scenario", required=True, help="step | figure8 | square | accel_brake")
-    p.add_argument("--controller", required=True, help="pd | mcg")
-    p.add_argument("--mode", default="none", help="swing compensation of mcg: none | arm | uav | coop")
+    p.add_argument("--controller", required=True, help="pd | mcg | tuned (the mcg law with --gains)")
+    p.add_argument("--mode", default=None, help="swing compensation of mcg: none | arm | uav | coop (default none; "
+                                                "tuned: the gains file's mode)")
+    p.add_argument("--gains", default=None, help="gains TOML for --controller tuned (quadarm tune writes one)")
     p.add_argument("--k-coup", type=float, default=1.0, help="coupling gain in [0, 1] (mcg, mode != none)")
     p.add_argument("--mass", type=float, required=True, help="payload mass m_p [kg]")
     p.add_argument("--length", type=float, required=True, help="cable length l_p [m]")
@@ -211,6 +243,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("tune", help="tune the mcg gains by gradient descent through MJX rollouts, then evaluate "
+                                    "them on the spec's held-out experiments")
+    p.add_argument("spec", help="spec with a [tune] section, e.g. sweeps/tune.toml")
+    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    p.add_argument("--devices", type=int, default=None, help="evaluation sweep: use the first N local devices")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (a log line per step and chunk)")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("tables", help="rebuild the paper's Tables 5-9 from a sweep folder (Markdown and CSV)")
     p.add_argument("dir", help="sweep folder (the --out of quadarm sweep)")

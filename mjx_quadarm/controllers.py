@@ -49,6 +49,12 @@ from .trajectories import Reference
 class ControllerName(str, Enum):
     PD = "pd"
     MCG = "mcg"
+    TUNED = "tuned"  # the mcg law with gains from ``quadarm tune`` (a gains TOML), not Table 4's
+
+    @property
+    def law(self) -> "ControllerName":
+        """The control law this name runs (``tuned`` is ``mcg`` with other gains)."""
+        return ControllerName.MCG if self is ControllerName.TUNED else self
 
 
 class SwingMode(str, Enum):
@@ -323,9 +329,9 @@ ControlFn = Callable[..., tuple]
 def make_controller(name: ControllerName | str, mode: SwingMode | str = SwingMode.NONE) -> ControlFn:
     """``control(gains, model, act, ref, ff, q, q_dot) -> (u, ControlInfo)`` for a controller and mode.
 
-    ``pd`` takes no mode (``none`` only).
+    ``pd`` takes no mode (``none`` only); ``tuned`` is the ``mcg`` law.
     """
-    name, mode = ControllerName(name), SwingMode(mode)
+    name, mode = ControllerName(name).law, SwingMode(mode)
     if name is ControllerName.PD:
         if mode is not SwingMode.NONE:
             raise ValueError(f"mode: controller 'pd' has no swing compensation, got mode {mode.value!r}")
@@ -334,5 +340,11 @@ def make_controller(name: ControllerName | str, mode: SwingMode | str = SwingMod
 
 
 def default_gains(name: ControllerName | str, k_coup: float = 1.0):
-    """Table 4 gains of a controller (plus our defaults for what Table 4 leaves open)."""
-    return pd_gains() if ControllerName(name) is ControllerName.PD else mcg_gains(k_coup)
+    """Table 4 gains of a controller (plus our defaults for what Table 4 leaves open).
+
+    ``tuned`` has no defaults: its gains come from a gains TOML (``io.read_gains``).
+    """
+    name = ControllerName(name)
+    if name is ControllerName.TUNED:
+        raise ValueError("controller: 'tuned' needs a gains file (quadarm tune writes one)")
+    return pd_gains() if name is ControllerName.PD else mcg_gains(k_coup)

@@ -66,11 +66,17 @@ class RowInputs(NamedTuple):
     gains: object  # the controller's gains pytree
 
 
-def row_inputs(rows, controller: str) -> RowInputs:
-    from .controllers import default_gains
+def row_inputs(rows, controller: str, tuned_gains=None) -> RowInputs:
+    """A chunk's inputs; ``tuned`` rows all get ``tuned_gains``, the others Table 4's with their k_coup."""
+    from .controllers import ControllerName, default_gains
 
     f32 = lambda c: rows[c].to_numpy(np.float32)  # noqa: E731
-    gains = [default_gains(controller, float(k)) for k in rows["k_coup"]]
+    if ControllerName(controller) is ControllerName.TUNED:
+        if tuned_gains is None:
+            raise SpecError("controller: 'tuned' rows need tuned gains ([tune] or sweep.gains)")
+        gains = [tuned_gains] * len(rows)
+    else:
+        gains = [default_gains(controller, float(k)) for k in rows["k_coup"]]
     import jax
 
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x, np.float32) for x in xs]), *gains)
@@ -168,21 +174,24 @@ def compile_group(plant, spec: SweepSpec, rows, devices, batch: int, budget_byte
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+    from .controllers import ControllerName
+
     first = rows.iloc[0]
     n_steps = int(rows["n_steps"].max())
     mesh = Mesh(np.asarray(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     nd = len(devices)
-    sample = row_inputs(rows.iloc[:1], first["controller"])
+    sample = row_inputs(rows.iloc[:1], first["controller"], spec.tuned_gains)
+    law = ControllerName(first["controller"]).law.value  # tuned and mcg rows share one program (gains are inputs)
     structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.base_seed, spec.perturbation,
-                 spec.noise, spec.gust, first["scenario"], first["controller"], first["mode"], n_steps,
+                 spec.noise, spec.gust, first["scenario"], law, first["mode"], n_steps,
                  tuple(d.id for d in devices))
     while True:
         batch = max(nd, -(-batch // nd) * nd)
         key = structure + (batch,)
         compiled = _COMPILED.get(key)
         if compiled is None:
-            fn = make_batch_fn(plant, spec, first["scenario"], first["controller"], first["mode"], n_steps)
+            fn = make_batch_fn(plant, spec, first["scenario"], law, first["mode"], n_steps)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
             compiled = _COMPILED[key] = jax.jit(fn).lower(args).compile()
@@ -241,6 +250,15 @@ def spec_hash(spec: SweepSpec) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- manifest
+def check_out_for(spec: SweepSpec, out: str | Path, _rows=None):
+    """Refuse ``out`` if it holds another spec's results, else write its manifest; return the rows."""
+    from . import spec as spec_mod
+
+    rows = spec_mod.expand(spec) if _rows is None else _rows
+    _check_out(Path(out), spec, spec_hash(spec), len(rows), len(plan_chunks(rows, spec.chunk_size)))
+    return rows
+
+
 def _check_out(out: Path, spec: SweepSpec, h: str, n_rows: int, n_chunks: int):
     """Refuse an ``out`` folder that holds another spec's results; write the manifest otherwise."""
     man = out / MANIFEST
@@ -306,15 +324,22 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     if not isinstance(spec, SweepSpec):
         spec = spec_mod.load(spec)
     out = Path(out)
-    rows = spec_mod.expand(spec) if _rows is None else _rows
+    rows = check_out_for(spec, out, _rows)
     chunks = plan_chunks(rows, spec.chunk_size)
     h = spec_hash(spec)
-    _check_out(out, spec, h, len(rows), len(chunks))
     pid = jax.process_index() if process_index is None else process_index
     npr = jax.process_count() if process_count is None else process_count
     mine = [c for c in chunks if c.index % npr == pid and not chunk_path(out, c.index).exists()]
     n_todo = int(sum(len(c.rows) for c in mine))
     steps_done = 0
+    if mine and spec.has_tuned and spec.tuned_gains is None:  # a [tune] section: tune first (or reuse out/tuning)
+        from dataclasses import replace
+
+        from .tuner import tune
+
+        spec = replace(spec, tuned_gains=tune(spec, out, progress).gains)
+        if _rows is None:
+            rows = spec_mod.expand(spec)  # the tuned rows' k_coup column is known now
     if mine:
         local = jax.local_devices()
         if devices is not None:
@@ -364,7 +389,7 @@ def _run_chunk(comp: _Compiled, rows, spec: SweepSpec, prov: dict, out: Path, ch
     import pandas as pd
 
     t0 = time.perf_counter()
-    inputs = row_inputs(rows, rows["controller"].iloc[0])
+    inputs = row_inputs(rows, rows["controller"].iloc[0], spec.tuned_gains)
     parts = []
     for lo in range(0, len(rows), comp.batch):
         hi = min(lo + comp.batch, len(rows))

@@ -98,7 +98,7 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
     """
     scenario = traj.Scenario(scenario)
     control = make_controller(controller, mode)
-    needs_ff = ControllerName(controller) is ControllerName.MCG
+    needs_ff = ControllerName(controller).law is ControllerName.MCG
     if record_every is not None and n_steps % record_every:
         raise ValueError(f"record_every={record_every} must divide n_steps={n_steps}")
 

@@ -50,15 +50,36 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
     return scenario, controller, mode, plant
 
 
-def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0, mass: float = 0.24,
+def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: str | Path | None):
+    """``(gains, mode, k_coup)`` of a run: Table 4's, or a gains TOML's for the ``tuned`` variant.
+
+    ``mode`` ``None`` means ``none`` (pd, mcg) or the gains file's mode (tuned); a ``tuned`` run
+    takes its ``k_coup`` from the file.
+    """
+    from .io import read_gains
+
+    name = _choice("controller", controller, ControllerName)
+    if name is ControllerName.TUNED:
+        if gains_path is None:
+            raise ValueError("gains: the 'tuned' controller needs a gains file (--gains, written by quadarm tune)")
+        gains, file_mode = read_gains(gains_path)
+        return gains, mode or file_mode, float(gains.k_coup)
+    if gains_path is not None:
+        raise ValueError(f"gains: only the 'tuned' controller reads a gains file, not {name.value!r}")
+    return None, mode or "none", k_coup
+
+
+def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float = 1.0, mass: float = 0.24,
         length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
-        seed: int = 0, plot: bool = True, horizon_s: float | None = None):
+        seed: int = 0, plot: bool = True, horizon_s: float | None = None, gains: str | Path | None = None):
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
     (100 Hz) and ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
     (``trajectories.default_speed``). ``k_coup`` has no effect in mode ``none``. ``horizon_s``
     stops the run early (default: the end of the scenario's evaluation window, which it then cuts).
+    ``controller="tuned"`` with ``gains`` (a gains TOML from ``quadarm tune``) runs the mcg law
+    with those gains and their ``k_coup``; ``mode=None`` then means the file's mode.
     """
     import jax
     import pandas as pd
@@ -66,12 +87,13 @@ def run(scenario: str, controller: str, mode: str = "none", k_coup: float = 1.0,
     from .plant import Plant
     from .rollout import default_extras, make_rollout, n_steps_for
 
+    tuned_gains, mode, k_coup = resolve_gains(controller, mode, k_coup, gains)
     scenario, controller, mode, plant_kind = check_run_inputs(scenario, controller, mode, k_coup, mass, length,
                                                               speed, plant)
     t_start = time.perf_counter()
     params = nominal_params(mass, length)
     sp = traj.make_params(scenario, speed)
-    gains = default_gains(controller, k_coup)
+    gains = tuned_gains if tuned_gains is not None else default_gains(controller, k_coup)
     window = effective_window(scenario, sp, horizon_s)
     n_active = n_steps_for(window[1], params.actuator.dt)
     n = n_active + (-n_active) % RECORD_EVERY

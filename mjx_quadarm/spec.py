@@ -18,8 +18,12 @@ A spec has a ``[sweep]`` table (plant, seeds, chunking), an optional ``[montecar
 
 An experiment expands to controllers x (m_p, l_p, speed) x k_coup x seeds. ``k_coup`` only
 matters for ``mcg`` with swing mode ``arm``, ``uav`` or ``coop``; ``pd`` and ``mcg/none`` get
-one row per point and seed with ``k_coup = 0``. Every error names its field as a dotted path
-(``experiment.table7.m_p``) and is raised as ``SpecError`` (a ``ValueError``).
+one row per point and seed with ``k_coup = 0``. The controller variant ``tuned/<mode>`` (the
+mcg law with tuned gains) needs either a ``[tune]`` section (the sweep tunes first; see
+``TuneSpec`` and docs/tuning.md) or ``sweep.gains`` (a gains TOML, path relative to the spec);
+its rows carry the tuned gains' own ``k_coup`` (one row per point and seed, the ``k_coup`` grid
+does not apply). Every error names its field as a dotted path (``experiment.table7.m_p``) and
+is raised as ``SpecError`` (a ``ValueError``).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
+
+import numpy as np
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,6 +61,53 @@ class Experiment:
 
 
 @dataclass(frozen=True)
+class TrainSet:
+    """Training rollouts of ``[[tune.train]]``: one scenario, its (m_p [kg], l_p [m], speed [m/s]) points."""
+
+    scenario: traj.Scenario
+    points: tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """The ``[tune]`` section: what ``quadarm tune`` (and a sweep with this section) optimizes.
+
+    The mcg law with swing ``mode`` is trained on ``plant`` (rigid by default: smooth, reverse-mode
+    differentiable) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
+    sensor noise, no gust; keys from ``base_seed``, distinct from the sweep's). Each rollout flies
+    the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
+    [s] to ``horizon_s``, with the state carried and its gradient stopped between windows.
+    ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
+    ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
+    """
+
+    mode: SwingMode
+    plant: PlantKind
+    steps: int
+    learning_rate: float
+    clip_norm: float
+    start_s: float
+    horizon_s: float
+    window_s: float
+    seeds: tuple[int, ...]
+    base_seed: int
+    init_k_coup: float
+    weights: tuple[float, float, float, float]  # tuning.LossWeights: tracking, swing, effort, domain
+    train: tuple[TrainSet, ...]
+
+    @property
+    def n_windows(self) -> int:
+        return int(round((self.horizon_s - self.start_s) / self.window_s))
+
+    def normalized(self) -> dict:
+        return {"mode": self.mode.value, "plant": self.plant.value, "steps": self.steps,
+                "learning_rate": self.learning_rate, "clip_norm": self.clip_norm, "start_s": self.start_s,
+                "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
+                "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
+                "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train]}
+
+
+@dataclass(frozen=True)
 class SweepSpec:
     name: str
     plant: PlantKind
@@ -68,6 +121,13 @@ class SweepSpec:
     gust: Gust
     experiments: tuple[Experiment, ...]
     source: str = field(default="", compare=False)
+    tune: TuneSpec | None = None  # a [tune] section: tune first, then sweep (controller variant ``tuned``)
+    gains_path: str | None = None  # sweep.gains: a gains TOML for ``tuned`` rows (instead of [tune])
+    tuned_gains: object = field(default=None, compare=False)  # MCGGains of ``tuned`` rows, once known
+
+    @property
+    def has_tuned(self) -> bool:
+        return any(c is ControllerName.TUNED for e in self.experiments for c, _ in e.controllers)
 
     @property
     def noise_on(self) -> bool:
@@ -87,6 +147,9 @@ class SweepSpec:
                              "controllers": [f"{c.value}/{m.value}" for c, m in e.controllers],
                              "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
                              "horizon_s": e.horizon_s} for e in self.experiments],
+            **({"tune": self.tune.normalized()} if self.tune else {}),
+            **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
+               if self.gains_path and self.tuned_gains is not None else {}),
         }
 
 
@@ -164,7 +227,7 @@ def _controller(x, path):
     if not isinstance(x, str):
         raise SpecError(f"{path}: must be a string like 'pd' or 'mcg/coop', got {x!r}")
     name, _, mode = x.partition("/")
-    choices = "pd, mcg/none, mcg/arm, mcg/uav, mcg/coop"
+    choices = "pd, mcg/none, mcg/arm, mcg/uav, mcg/coop, tuned/<mode>"
     try:
         c = ControllerName(name)
         m = SwingMode(mode or "none")
@@ -172,8 +235,8 @@ def _controller(x, path):
         raise SpecError(f"{path}: unknown controller {x!r}; choose from {choices}") from None
     if c is ControllerName.PD and m is not SwingMode.NONE:
         raise SpecError(f"{path}: controller 'pd' has no swing mode, got {x!r}")
-    if c is ControllerName.MCG and not mode:
-        raise SpecError(f"{path}: say the swing mode of 'mcg' ({choices})")
+    if c is not ControllerName.PD and not mode:
+        raise SpecError(f"{path}: say the swing mode of {name!r} ({choices})")
     return c, m
 
 
@@ -217,12 +280,7 @@ def _experiment(t: dict, path: str, default_seeds) -> Experiment:
             if k in t:
                 raise SpecError(f"{path}.{k}: give either points or the m_p, l_p, speed grids, not both")
 
-        def point(p, pp):
-            if not isinstance(p, list) or len(p) != 3:
-                raise SpecError(f"{pp}: a point is [m_p, l_p, speed], got {p!r}")
-            return _mass(p[0], f"{pp}.m_p"), _length(p[1], f"{pp}.l_p"), _speed(p[2], f"{pp}.speed")
-
-        points = tuple(_list(t["points"], f"{path}.points", point, allow_scalar=False))
+        points = _points(t["points"], f"{path}.points")
     else:
         masses = _list(t.get("m_p", [0.24]), f"{path}.m_p", _mass)
         lengths = _list(t.get("l_p", [1.15]), f"{path}.l_p", _length)
@@ -245,18 +303,90 @@ def _experiment(t: dict, path: str, default_seeds) -> Experiment:
     return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon)
 
 
+def _points(x, path):
+    def point(p, pp):
+        if not isinstance(p, list) or len(p) != 3:
+            raise SpecError(f"{pp}: a point is [m_p, l_p, speed], got {p!r}")
+        return _mass(p[0], f"{pp}.m_p"), _length(p[1], f"{pp}.l_p"), _speed(p[2], f"{pp}.speed")
+
+    return tuple(_list(x, path, point, allow_scalar=False))
+
+
+TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
+                 "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9}
+
+
+def _tune(t, sweep_base_seed: int) -> TuneSpec:
+    from .tuning import LossWeights
+
+    if not isinstance(t, dict):
+        raise SpecError("tune: must be a table [tune]")
+    _keys(t, "tune", set(TUNE_DEFAULTS) | {"base_seed", "weights", "train"})
+    g = {**TUNE_DEFAULTS, **t}
+    try:
+        mode = SwingMode(g["mode"])
+    except ValueError:
+        raise SpecError(f"tune.mode: unknown swing mode {g['mode']!r}; choose from none, arm, uav, coop") from None
+    try:
+        plant = PlantKind(g["plant"])
+    except ValueError:
+        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from rigid, tendon") from None
+    steps = _int(g["steps"], "tune.steps", 1)
+    lr, clip = _number(g["learning_rate"], "tune.learning_rate"), _number(g["clip_norm"], "tune.clip_norm")
+    for name, v in (("learning_rate", lr), ("clip_norm", clip)):
+        if v <= 0:
+            raise SpecError(f"tune.{name}: must be positive, got {v}")
+    start, horizon, window = (_nonneg(g[k], f"tune.{k}") for k in ("start_s", "horizon_s", "window_s"))
+    if window <= 0:
+        raise SpecError(f"tune.window_s: must be positive, got {window}")
+    if horizon <= start:
+        raise SpecError(f"tune.horizon_s: {horizon} s must come after tune.start_s = {start} s")
+    n = (horizon - start) / window
+    if abs(n - round(n)) > 1e-6:
+        raise SpecError(f"tune.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
+    k0 = _number(g["init_k_coup"], "tune.init_k_coup")
+    if not 0.0 < k0 < 1.0:
+        raise SpecError(f"tune.init_k_coup: must be strictly inside (0, 1), got {k0}")
+    w = g.get("weights", {})
+    if not isinstance(w, dict):
+        raise SpecError("tune.weights: must be a table [tune.weights]")
+    _keys(w, "tune.weights", set(LossWeights._fields))
+    weights = tuple(_nonneg(w.get(k, d), f"tune.weights.{k}") for k, d in LossWeights()._asdict().items())
+    if not any(weights[:3]):
+        raise SpecError("tune.weights: tracking, swing and effort are all zero; nothing to tune for")
+    train = g.get("train")
+    if not train or not isinstance(train, list):
+        raise SpecError("tune.train: give at least one [[tune.train]] table (scenario and points)")
+    sets = []
+    for i, tr in enumerate(train):
+        path = f"tune.train[{i}]"
+        if not isinstance(tr, dict):
+            raise SpecError(f"{path}: must be a table")
+        _keys(tr, path, {"scenario", "points"})
+        try:
+            scen = traj.Scenario(tr.get("scenario"))
+        except ValueError:
+            raise SpecError(f"{path}.scenario: unknown scenario {tr.get('scenario')!r}; choose from "
+                            f"{', '.join(s.value for s in traj.Scenario)}") from None
+        if "points" not in tr:
+            raise SpecError(f"{path}.points: missing")
+        sets.append(TrainSet(scen, _points(tr["points"], f"{path}.points")))
+    return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, _seeds(g["seeds"], "tune.seeds"),
+                    _int(t.get("base_seed", sweep_base_seed + 1), "tune.base_seed"), k0, weights, tuple(sets))
+
+
 def parse(text: str, source: str = "<string>") -> SweepSpec:
     """Parse and validate a spec from TOML text; raise ``SpecError`` naming the first bad field."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
-    _keys(doc, "spec", {"sweep", "montecarlo", "experiment"})
+    _keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune"})
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         raise SpecError("sweep: must be a table [sweep]")
     _keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
-                        "solver_iterations", "ls_iterations"})
+                        "solver_iterations", "ls_iterations", "gains"})
     try:
         plant = PlantKind(sw.get("plant", "tendon"))
     except ValueError:
@@ -303,9 +433,31 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
             raise SpecError(f"{path}.name: two experiments are named {name!r}")
         names.add(name)
         experiments.append(_experiment({**t, "name": name}, path, seeds))
-    spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, _int(sw.get("base_seed", 0), "sweep.base_seed"),
+    base_seed = _int(sw.get("base_seed", 0), "sweep.base_seed")
+    tune = _tune(doc["tune"], base_seed) if "tune" in doc else None
+    gains_path, tuned_gains = None, None
+    if "gains" in sw:
+        if tune is not None:
+            raise SpecError("sweep.gains: give either a gains file or a [tune] section, not both")
+        if not isinstance(sw["gains"], str):
+            raise SpecError(f"sweep.gains: must be the path of a gains TOML, got {sw['gains']!r}")
+        gp = Path(sw["gains"])
+        if not gp.is_absolute() and source != "<string>":
+            gp = Path(source).parent / gp
+        from .io import read_gains
+
+        try:
+            tuned_gains, _ = read_gains(gp, "sweep.gains")
+        except ValueError as e:
+            raise SpecError(str(e)) from None
+        gains_path = str(gp)
+    spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, base_seed,
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
-                     tuple(experiments), text)
+                     tuple(experiments), text, tune, gains_path, tuned_gains)
+    if spec.has_tuned and tune is None and gains_path is None:
+        e = next(e for e in experiments if any(c is ControllerName.TUNED for c, _ in e.controllers))
+        raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
+                        f"(a gains TOML from quadarm tune)")
     n = n_rows(spec)
     if n > MAX_ROWS:
         raise SpecError(f"experiment: the grid expands to {n:,} rollouts, more than the {MAX_ROWS:,} one sweep may "
@@ -323,9 +475,12 @@ def load(path: str | Path) -> SweepSpec:
     return parse(text, str(path))
 
 
+TUNED_K = -1.0  # placeholder k_coup of ``tuned`` rows until the tuned gains are known (``expand`` fills it)
+
+
 def _rows_of(e: Experiment):
     for c, m in e.controllers:
-        ks = e.k_coup if _has_coupling(c, m) else (0.0,)
+        ks = e.k_coup if _has_coupling(c, m) else (TUNED_K, ) if c is ControllerName.TUNED else (0.0,)
         for (mp, lp, v), k, s in itertools.product(e.points, ks, e.seeds):
             yield c, m, mp, lp, v, k, s
 
@@ -347,6 +502,8 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
     rows = []
     for e in spec.experiments:
         for c, m, mp, lp, v, k, s in _rows_of(e):
+            if k == TUNED_K:  # the tuned gains carry their own k_coup; NaN until they exist
+                k = float(spec.tuned_gains.k_coup) if spec.tuned_gains is not None else float("nan")
             sp = traj.make_params(e.scenario, v)
             t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
             if e.horizon_s is not None:

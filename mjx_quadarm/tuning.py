@@ -157,16 +157,18 @@ def _loss_terms(q, u, p_ref, model: VehicleParams):
     return jnp.stack([jnp.dot(e, e), swing2, effort, domain])
 
 
-def make_window_loss(plant, mode: str, scenario: str, window_steps: int, n_windows: int,
-                     weights: LossWeights = LossWeights(), checkpoint: bool = True):
-    """``loss(raw, template, plant_params, model, sp) -> (loss, term means)`` for one vehicle.
+def make_gain_loss(plant, mode: str, scenario: str, window_steps: int, n_windows: int,
+                   weights: LossWeights = LossWeights(), checkpoint: bool = True, start_steps: int = 0):
+    """``loss(gains, plant_params, model, sp) -> (loss, term means)`` for one vehicle and its mcg gains.
 
-    The mcg controller with swing ``mode`` flies ``n_windows`` windows of ``window_steps`` steps
-    from the scenario's start; the state is carried from window to window with its gradient
-    stopped (truncated backpropagation), and each step is rematerialized in the backward pass
-    (``jax.checkpoint``), so memory grows with ``window_steps``, not with the horizon. With
-    ``n_windows > 1`` the gradient is therefore the truncated one (each window's dependence on the
-    gains through its initial state is dropped), not the derivative of the full loss.
+    The mcg law with swing ``mode`` flies the scenario from its start: ``start_steps`` steps
+    forward with no gradient and no loss (the take-off the tuning should not be about), then
+    ``n_windows`` windows of ``window_steps`` steps. The state is carried from window to window
+    with its gradient stopped (truncated backpropagation), and each step is rematerialized in the
+    backward pass (``jax.checkpoint``), so memory grows with ``window_steps``, not with the
+    horizon. With ``n_windows > 1`` the gradient is therefore the truncated one (each window's
+    dependence on the gains through its initial state is dropped), not the derivative of the
+    full loss. The loss is ``weights . (means of the four terms over the windows' steps)``.
     """
     from . import trajectories as traj
     from .controllers import make_controller
@@ -176,29 +178,53 @@ def make_window_loss(plant, mode: str, scenario: str, window_steps: int, n_windo
     control = make_controller("mcg", mode)
     w = jnp.asarray(weights, dtype=jnp.zeros(()).dtype)
 
-    def loss(raw: TunableParams, template: MCGGains, plant_params, model: VehicleParams, sp):
-        gains = to_gains(raw, template, model)
+    def loss(gains: MCGGains, plant_params, model: VehicleParams, sp):
         act = plant_params.actuator
         dtype = jnp.zeros(()).dtype
 
-        def step(state, k):
+        def step_with(g, state, k):
             t = k.astype(dtype) * act.dt
             q, qd = plant.measure(plant_params, state)
             ref = traj.reference(scenario, sp, t)
-            u, _ = control(gains, model, act, ref, attitude_feedforward(scenario, sp, model, t), q, qd)
+            u, _ = control(g, model, act, ref, attitude_feedforward(scenario, sp, model, t), q, qd)
             return plant.step(plant_params, state, u), _loss_terms(q, u, ref.p, model)
+
+        def step(state, k):
+            return step_with(gains, state, k)
 
         body = jax.checkpoint(step) if checkpoint else step
 
         def window(state, i):
             state = jax.lax.stop_gradient(state)
-            state, terms = jax.lax.scan(body, state, i * window_steps + jnp.arange(window_steps))
+            state, terms = jax.lax.scan(body, state, start_steps + i * window_steps + jnp.arange(window_steps))
             return state, jnp.mean(terms, axis=0)
 
-        state0 = plant.init(plant_params, initial_q(dtype))
-        _, per_window = jax.lax.scan(window, state0, jnp.arange(n_windows))
+        state = plant.init(plant_params, initial_q(dtype))
+        if start_steps:
+            frozen = jax.lax.stop_gradient(gains)  # no tangents through the pre-roll at all
+            state, _ = jax.lax.scan(lambda s, k: (step_with(frozen, s, k)[0], None), state, jnp.arange(start_steps))
+        _, per_window = jax.lax.scan(window, state, jnp.arange(n_windows))
         means = jnp.mean(per_window, axis=0)
         return jnp.dot(w.astype(means.dtype), means), means
+
+    return loss
+
+
+def make_window_loss(plant, mode: str, scenario: str, window_steps: int, n_windows: int,
+                     weights: LossWeights = LossWeights(), checkpoint: bool = True, start_steps: int = 0,
+                     param_model: VehicleParams | None = None):
+    """``loss(raw, template, plant_params, model, sp) -> (loss, term means)``: ``make_gain_loss`` of
+    ``to_gains(raw, template, param_model)``, the tuner's objective for one vehicle.
+
+    ``param_model`` is the vehicle whose mass and inertia set the bounds of the parameterization
+    (default: the controller's ``model``); the tuner passes the nominal vehicle so that one set
+    of reals is one set of gains at every training point.
+    """
+    gain_loss = make_gain_loss(plant, mode, scenario, window_steps, n_windows, weights, checkpoint, start_steps)
+
+    def loss(raw: TunableParams, template: MCGGains, plant_params, model: VehicleParams, sp):
+        return gain_loss(to_gains(raw, template, model if param_model is None else param_model), plant_params,
+                         model, sp)
 
     return loss
 
@@ -210,21 +236,34 @@ def global_norm(tree) -> jnp.ndarray:
 def optimize(value_and_grad, raw0: TunableParams, optimizer, n_steps: int, log=None):
     """Plain optax loop; ``value_and_grad(raw) -> ((loss, aux), grads)`` (jitted by the caller).
 
-    Returns the last parameters and a history of (step, loss, gradient norm). Steps whose loss or
-    gradient is not finite are skipped (parameters kept) and logged as such.
+    Evaluates the start and the parameters after each of the ``n_steps`` updates (``n_steps + 1``
+    evaluations). Returns ``(last, best, history)``: the last parameters, those of the lowest
+    finite loss seen, and one record per evaluation (step, loss, gradient norm, the loss terms,
+    wall time). Steps whose loss or gradient is not finite are skipped (parameters kept).
     """
+    import time
+
     import optax
 
     raw, state = raw0, optimizer.init(raw0)
+    best, best_loss = raw0, np.inf
     history = []
-    for i in range(n_steps):
-        (value, _), grads = value_and_grad(raw)
+    for i in range(n_steps + 1):
+        t0 = time.perf_counter()
+        (value, aux), grads = value_and_grad(raw)
         gnorm = float(global_norm(grads))
-        finite = bool(np.isfinite(float(value)) and np.isfinite(gnorm))
-        history.append({"step": i, "loss": float(value), "grad_norm": gnorm, "finite": finite})
-        if log is not None:
-            log(history[-1])
-        if finite:
+        value = float(value)
+        finite = bool(np.isfinite(value) and np.isfinite(gnorm))
+        rec = {"step": i, "loss": value, "grad_norm": gnorm, "finite": finite}
+        if aux is not None:
+            rec.update({f"term_{k}": float(v) for k, v in zip(LossWeights._fields, np.ravel(np.asarray(aux)))})
+        if finite and value < best_loss:
+            best, best_loss = raw, value
+        if finite and i < n_steps:
             updates, state = optimizer.update(grads, state, raw)
             raw = optax.apply_updates(raw, updates)
-    return raw, history
+        rec["wall_s"] = time.perf_counter() - t0
+        history.append(rec)
+        if log is not None:
+            log(rec)
+    return raw, best, history

@@ -153,3 +153,32 @@ def test_tables_on_a_folder_without_rows_exits_2(tmp_path, capsys):
     assert cli.main(["tables", str(tmp_path), "--out", str(tmp_path / "t")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dir:" in err[0]
+
+
+def test_tuned_rows_get_their_own_table_rows_and_paired_held_out_metrics():
+    """`tuned` rows (their own k_coup, 0.83) appear in Tables 7 and 8 and are paired with mcg at k_coup 1."""
+    from analysis.tuning import heldout_metrics
+
+    rows = []
+    rows += _rows("table7", "figure8", "pd", "none", 0.0, 0.24, 1.15, 1.5, {"max_swing_deg": 40.0})
+    rows += _rows("table7", "figure8", "mcg", "coop", 1.0, 0.24, 1.15, 1.5, {"max_swing_deg": 20.0, "rms_error_m": 0.2})
+    rows += _rows("table7", "figure8", "mcg", "coop", 0.5, 0.24, 1.15, 1.5, {"max_swing_deg": 99.0})
+    rows += _rows("table7", "figure8", "tuned", "coop", 0.83, 0.24, 1.15, 1.5,
+                  {"max_swing_deg": [15.0, 15.0, 15.0, 15.0], "rms_error_m": 0.1},
+                  status=["ok", "ok", "ok", "diverged"])
+    for mp in (0.10, 0.50):
+        rows += _rows("table8", "square", "pd", "none", 0.0, mp, 1.15, 0.371, {"rms_error_m": 0.3})
+        rows += _rows("table8", "square", "mcg", "coop", 1.0, mp, 1.15, 0.371, {"rms_error_m": 0.2})
+        rows += _rows("table8", "square", "tuned", "coop", 0.83, mp, 1.15, 0.371, {"rms_error_m": 0.1})
+    df = pd.DataFrame(rows)
+    df.insert(0, "row", range(len(df)))
+    tables = {t.number: t for t in build_tables(df)}
+    c = _ours(tables[7], "Tuned MCG-FBL coop (ours)", "Max swing [deg]")
+    assert c["mean"] == pytest.approx(15.0) and c["n_used"] == 3 and c["n_diverged"] == 1
+    assert "Tuned RMS [m] (ours)" in tables[8].display.columns
+    assert _ours(tables[8], "(0.50, 1.15)", "Tuned RMS [m]")["mean"] == pytest.approx(0.1)
+    metrics, summary = heldout_metrics(df[df.experiment == "table7"])
+    b, t, change, lower, n = summary["rms_error_m"]
+    assert (b, t, n, lower) == (pytest.approx(0.2), pytest.approx(0.1), 3, 3) and change == pytest.approx(-50.0)
+    assert summary["max_swing_deg"][1] == pytest.approx(15.0) and summary["new_divergences"] == 1
+    assert set(metrics["controller"]) == {"pd", "mcg/coop (Table 4, k_coup 1)", "tuned/coop"}

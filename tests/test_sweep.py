@@ -117,12 +117,17 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert len(spec.expand(quick)) == spec.n_rows(quick) == 12 + 8 + 4 + 4
     paper = spec.load(ROOT / "sweeps" / "paper.toml")
     k = 5
-    expected = 32 * (2 + 2 * 3 + (1 + 2 * k) + 9 * (1 + k) + 6 * (1 + 3 * k)) + 8 * 25 * (2 + 2 * 1) + 8 * 5 * k * 2
+    tuned = 32 * (1 + 9 + 6) + 8 * 25 + 8 * 5  # one tuned/coop row per point and seed in tables 7-9 and both grids
+    expected = 32 * (2 + 2 * 3 + (1 + 2 * k) + 9 * (1 + k) + 6 * (1 + 3 * k)) + 8 * 25 * (2 + 2 * 1) + 8 * 5 * k * 2 \
+        + tuned
     rows = spec.expand(paper)
     assert len(rows) == spec.n_rows(paper) == expected
     assert set(rows.loc[rows.controller == "pd", "k_coup"]) == {0.0}
-    assert sorted(set(rows.loc[rows["mode"] == "coop", "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all() and paper.tune is not None
+    assert sorted(set(rows.loc[(rows["mode"] == "coop") & (rows.controller == "mcg"), "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert not rows.duplicated([c for c in rows.columns if c != "row"]).any()
+    tune = spec.load(ROOT / "sweeps" / "tune.toml")
+    assert spec.n_rows(tune) == 3 * 4 * 4 + 2 * 4 and tune.tune.normalized() == paper.tune.normalized()
 
 
 def test_other_spec_in_out_is_refused(tmp_path, capsys):

@@ -85,6 +85,7 @@ def test_window_loss_gradient_matches_central_differences_and_adam_lowers_it(x64
         ad = float(sum(jnp.vdot(a, b) for a, b in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(d))))
         assert abs(ad - fd) <= 1e-3 * abs(fd), (ad, fd)
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(0.05))
-    _, history = T.optimize(vg, raw0, opt, n_steps=4)
+    _, best, history = T.optimize(vg, raw0, opt, n_steps=4)
     assert all(h["finite"] for h in history)
-    assert history[-1]["loss"] < history[0]["loss"]
+    assert len(history) == 5 and history[-1]["loss"] < history[0]["loss"]
+    assert min(h["loss"] for h in history) == pytest.approx(float(vg(best)[0][0]))

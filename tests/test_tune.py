@@ -1,0 +1,179 @@
+"""Tuning, part two: gains files, the [tune] spec section, the `tuned` controller in run and sweep, `quadarm tune`."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_quadarm import cli, engine, io, spec
+from mjx_quadarm import controllers as C
+
+ROOT = Path(__file__).resolve().parents[1]
+NON_RESULT = set(engine.EXCLUDE_FROM_EQUALITY) | {"chunk", "config_hash", "row", "controller"}
+
+SPEC = """
+[sweep]
+name = "tt"
+plant = "tendon"
+seeds = 1
+chunk_size = 4
+[montecarlo]
+sigma_mass = 0.05
+sigma_inertia = 0.0
+sigma_length = 0.0
+[[experiment]]
+name = "e"
+scenario = "figure8"
+controllers = ["mcg/coop", "tuned/coop"]
+m_p = [0.24]
+l_p = [1.15]
+speed = [1.5]
+horizon_s = 4.5
+"""
+
+TUNE = """
+[tune]
+mode = "coop"
+steps = 2
+start_s = 0.5
+horizon_s = 0.7
+window_s = 0.1
+seeds = 1
+[tune.weights]
+tracking = 10.0
+swing = 1.0
+[[tune.train]]
+scenario = "figure8"
+points = [[0.24, 1.15, 1.5]]
+"""
+
+
+def _write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# ---------------------------------------------------------------------------------------------- gains files
+def test_gains_file_round_trip(tmp_path):
+    g = C.mcg_gains(0.7)._replace(kp_pos=np.array([3.5, 2.5, 6.0]))
+    io.write_gains(tmp_path / "g.toml", g, "arm", {"steps": 3, "note": "x"})
+    back, mode = io.read_gains(tmp_path / "g.toml")
+    assert mode == "arm"
+    for a, b in zip(back, g):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float))
+
+
+@pytest.mark.parametrize("edit,field", [
+    (lambda t: t.replace("k_coup = 0.7", "k_coup = 1.5"), "gains.k_coup"),
+    (lambda t: t.replace("kp_pos = [3.0, 3.0, 5.0]", "kp_pos = [3.0, -3.0, 5.0]"), "gains.kp_pos"),
+    (lambda t: t.replace("kd_arm = [10.0, 10.0]", "kd_arm = [10.0]"), "gains.kd_arm"),
+    (lambda t: t.replace("eps_wls = 0.001\n", ""), "gains.eps_wls"),
+    (lambda t: t.replace('mode = "coop"', 'mode = "both"'), "gains.mode"),
+    (lambda t: t.replace("[gains]", "[gains"), "malformed TOML"),
+    (lambda t: t + "kp_foo = 1.0\n", "gains"),
+])
+def test_bad_gains_file_names_the_field(tmp_path, edit, field):
+    p = io.write_gains(tmp_path / "g.toml", C.mcg_gains(0.7), "coop")
+    p.write_text(edit(p.read_text()))
+    with pytest.raises(ValueError, match=field.replace("[", r"\[")):
+        io.read_gains(p)
+
+
+# ---------------------------------------------------------------------------------------------- specs
+def test_tune_section_defaults_and_hash():
+    s = spec.parse(SPEC + TUNE)
+    assert s.tune.plant.value == "rigid" and s.tune.n_windows == 2 and s.tune.base_seed == 1
+    assert s.tune.weights == (10.0, 1.0, 0.0, 100.0)
+    rows = spec.expand(s)
+    assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all()  # known only once tuned
+    other = spec.parse(SPEC + TUNE.replace("steps = 2", "steps = 3"))
+    assert engine.spec_hash(s) != engine.spec_hash(other)
+
+
+BAD = [
+    ("tuned without gains", SPEC, "experiment.e.controllers"),
+    ("window does not divide", SPEC + TUNE.replace("window_s = 0.1", "window_s = 0.15"), "tune.window_s"),
+    ("horizon before start", SPEC + TUNE.replace("horizon_s = 0.7", "horizon_s = 0.4"), "tune.horizon_s"),
+    ("unknown tune key", SPEC + TUNE.replace("steps = 2", "steps = 2\nepochs = 3"), "tune.epochs"),
+    ("bad train point", SPEC + TUNE.replace("[[0.24, 1.15, 1.5]]", "[[-0.24, 1.15, 1.5]]"),
+     "tune.train[0].points[0].m_p"),
+    ("no train set", SPEC + TUNE.split("[[tune.train]]")[0], "tune.train"),
+    ("init k_coup 1", SPEC + TUNE.replace('mode = "coop"', 'mode = "coop"\ninit_k_coup = 1.0'), "tune.init_k_coup"),
+    ("gains and tune", SPEC.replace('chunk_size = 4', 'chunk_size = 4\ngains = "g.toml"') + TUNE, "sweep.gains"),
+    ("missing gains file", SPEC.replace('chunk_size = 4', 'chunk_size = 4\ngains = "nope.toml"'), "sweep.gains"),
+    ("tuned without mode", SPEC.replace('"tuned/coop"', '"tuned"') + TUNE, "experiment.e.controllers[1]"),
+]
+
+
+@pytest.mark.parametrize("label,text,field", BAD, ids=[b[0] for b in BAD])
+def test_invalid_tune_spec_exits_2_naming_the_field(tmp_path, capsys, label, text, field):
+    for cmd in ("sweep", "tune"):
+        rc = cli.main([cmd, str(_write(tmp_path, text)), "--out", str(tmp_path / "out")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2
+        assert len(err) == 1 and err[0].startswith("quadarm: error: ") and field in err[0], err
+    assert not (tmp_path / "out" / "tuning").exists()
+
+
+def test_run_tuned_needs_a_gains_file_and_pd_refuses_one(tmp_path, capsys):
+    base = ["run", "--scenario", "figure8", "--mass", "0.24", "--length", "1.15", "--out", str(tmp_path / "r")]
+    assert cli.main(base + ["--controller", "tuned"]) == 2
+    assert "gains:" in capsys.readouterr().err
+    p = io.write_gains(tmp_path / "g.toml", C.mcg_gains(), "coop")
+    assert cli.main(base + ["--controller", "pd", "--gains", str(p)]) == 2
+    assert "gains:" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- sweeps
+def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
+    """The `tuned` variant is the mcg law with the file's gains: Table 4's give the mcg rows bit for bit;
+    other gains give other rows, and the rows carry the file's k_coup."""
+    io.write_gains(tmp_path / "t4.toml", C.mcg_gains(1.0), "coop")
+    s = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "t4.toml"')))
+    rows = engine.sweep(s, tmp_path / "a", progress=False).rows
+    m, t = rows[rows.controller == "mcg"], rows[rows.controller == "tuned"]
+    assert len(m) == len(t) == 1 and t["k_coup"].iloc[0] == 1.0
+    cols = [c for c in rows.columns if c not in NON_RESULT]
+    pd.testing.assert_frame_equal(m[cols].reset_index(drop=True), t[cols].reset_index(drop=True))
+
+    io.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
+    s2 = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'), "s2.toml"))
+    assert engine.spec_hash(s2) != engine.spec_hash(s)  # the gains are part of the config
+    t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
+    assert t2["k_coup"].iloc[0] == pytest.approx(0.4)
+    assert t2["rms_error_m"].iloc[0] != t["rms_error_m"].iloc[0]
+
+
+@pytest.mark.slow
+def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
+    """`quadarm tune` on a tiny spec: gains, history, held-out loss, report; a rerun retunes nothing;
+    the gains file runs in `quadarm run`; a sweep of the same spec with [tune] adds `tuned` rows."""
+    p = _write(tmp_path, SPEC + TUNE)
+    out = tmp_path / "out"
+    assert cli.main(["tune", str(p), "--out", str(out), "--no-progress"]) == 0
+    hist = pd.read_parquet(out / "tuning" / "history.parquet")
+    assert len(hist) == 3 and hist["finite"].all() and np.isfinite(hist["grad_norm"]).all()
+    held = pd.read_parquet(out / "tuning" / "heldout_loss.parquet")
+    assert set(held["gains"]) == {"table4", "tuned"} and np.isfinite(held["loss"]).all()
+    assert not held["in_training"].any()
+    report = (out / "TUNING.md").read_text()
+    assert "Time per optimizer step" in report and "Held-out" in report
+    gains, mode = io.read_gains(out / "tuning" / "gains.toml")
+    from mjx_quadarm.tuning import violations
+    from mjx_quadarm.params import nominal_vehicle
+
+    assert mode == "coop" and all(v <= 1e-6 for v in violations(gains, nominal_vehicle()).values())
+    stamp = (out / "tuning" / "tune.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert cli.main(["tune", str(p), "--out", str(out), "--no-progress"]) == 0
+    assert "reused the tuning" in capsys.readouterr().out
+    assert (out / "tuning" / "tune.json").stat().st_mtime_ns == stamp
+    assert cli.main(["run", "--scenario", "figure8", "--controller", "tuned", "--gains",
+                     str(out / "tuning" / "gains.toml"), "--mass", "0.24", "--length", "1.15", "--horizon", "4.5",
+                     "--out", str(tmp_path / "run"), "--no-plot"]) == 0
+    row = pd.read_parquet(tmp_path / "run" / "metrics.parquet").iloc[0]
+    assert row["controller"] == "tuned" and row["k_coup"] == pytest.approx(gains.k_coup)
+    rows = engine.load_rows(out)
+    assert row["rms_error_m"] == pytest.approx(rows.query("controller == 'tuned'")["rms_error_m"].iloc[0], rel=0.2)
