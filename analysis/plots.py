@@ -37,13 +37,15 @@ def variant(controller: str, mode: str, k_coup: float | None = None) -> str:
 def _variants(rows: pd.DataFrame, one_k: bool):
     """(label, rows) per controller/mode; with ``one_k`` coupling modes keep k_coup = 1 (or their largest)."""
     out = []
-    for (c, m), r in rows.groupby(["controller", "mode"], sort=False):
+    est = rows["estimator"] if "estimator" in rows else pd.Series("none", index=rows.index)
+    for (c, m, e), r in rows.assign(_est=est).groupby(["controller", "mode", "_est"], sort=False):
+        suffix = "" if e == "none" else f" +{e}"
         if one_k and c == "mcg" and m != "none":
             k = 1.0 if np.isclose(r["k_coup"], 1.0).any() else float(r["k_coup"].max())
             r = r[np.isclose(r["k_coup"], k)]
-            out.append((variant(c, m, k), r))
+            out.append((variant(c, m, k) + suffix, r))
         else:
-            out.append((variant(c, m), r))
+            out.append((variant(c, m) + suffix, r))
     return out
 
 

@@ -78,6 +78,24 @@ def cell(rows: pd.DataFrame, metric: str, n_expected: int | None = None) -> Cell
     return c
 
 
+def mean_ci_text(x, fmt: str = ".4g", ci_fmt: str = ".2g") -> str:
+    """``mean ± 95 % half-width`` of the finite values of ``x`` (``—`` if none)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return "—"
+    if len(x) == 1:
+        return format(x[0], fmt)
+    return f"{format(x.mean(), fmt)} ± {format(t975(len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)), ci_fmt)}"
+
+
+def markdown_lines(df: pd.DataFrame) -> list[str]:
+    """A DataFrame as the lines of a Markdown table."""
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(" --- " for _ in cols) + "|"]
+    return lines + ["| " + " | ".join(str(v) for v in r) + " |" for r in df.itertuples(index=False)]
+
+
 def improvement(baseline: float, ours: float) -> float:
     """The paper's improvement column [%]: ``100 (baseline - ours) / baseline``."""
     return 100.0 * (baseline - ours) / baseline if baseline and np.isfinite(baseline) else float("nan")
@@ -128,8 +146,16 @@ class _Builder:
         self.long: list[dict] = []
         self.groups: dict = {}  # (controller, mode, grid) -> (expected rollouts, row ids)
 
-    def select(self, controller: str, mode: str, **grid) -> pd.DataFrame:
+    def has_estimator(self, controller: str, mode: str, estimator: str) -> bool:
+        r = self.rows
+        return "estimator" in r and bool(((r["controller"] == controller) & (r["mode"] == mode)
+                                          & (r["estimator"] == estimator)).any())
+
+    def select(self, controller: str, mode: str, estimator: str | None = None, **grid) -> pd.DataFrame:
         r = self.rows[(self.rows["controller"] == controller) & (self.rows["mode"] == mode)]
+        if "estimator" in r and len(r):  # one estimator per cell: the asked one, else "none" where present
+            want = estimator or ("none" if (r["estimator"] == "none").any() else str(r["estimator"].iloc[0]))
+            r = r[r["estimator"] == want]
         if controller == "mcg" and mode != "none":
             r = r[np.isclose(r["k_coup"], K_COUP_TABLE)]
         for col, v in grid.items():
@@ -139,10 +165,11 @@ class _Builder:
     def has(self, controller: str, mode: str) -> bool:
         return bool(((self.rows["controller"] == controller) & (self.rows["mode"] == mode)).any())
 
-    def ours(self, row: str, column: str, controller: str, mode: str, metric: str, **grid) -> Cell:
-        sel = self.select(controller, mode, **grid)
+    def ours(self, row: str, column: str, controller: str, mode: str, metric: str, estimator: str | None = None,
+             **grid) -> Cell:
+        sel = self.select(controller, mode, estimator, **grid)
         c = cell(sel, metric, self.n_seeds)
-        self.groups[(controller, mode, tuple(sorted(grid.items())))] = (c.n_expected, set(sel["row"]))
+        self.groups[(controller, mode, estimator, tuple(sorted(grid.items())))] = (c.n_expected, set(sel["row"]))
         self.long.append({"table": self.number, "row": row, "column": column, "source": "ours", "mean": c.mean,
                           "ci95": c.ci95, "n_used": c.n_used, "n_expected": c.n_expected,
                           "n_diverged": c.n_diverged, "n_left_domain": c.n_left_domain})
@@ -248,11 +275,14 @@ def table8(b: _Builder) -> pd.DataFrame:
         rec = {"(m_p, l_p) [kg, m]": row}
         for metric, short, fmt in (("rms_error_m", "RMS [m]", ".3f"), ("max_swing_deg", "Max swing [deg]", ".2f")):
             for col, c, m in (("PD", "pd", "none"), ("MCG-FBL", "mcg", "coop")):
-                rec[f"{col} {short} (ours)"] = b.ours(row, f"{col} {short}", c, m, metric, m_p=mp, l_p=lp).text(fmt)
+                est = "rls" if c == "mcg" and b.has_estimator(c, m, "rls") else None  # the paper's Table 8 uses RLS
+                rec[f"{col} {short} (ours)"] = b.ours(row, f"{col} {short}", c, m, metric, est, m_p=mp,
+                                                      l_p=lp).text(fmt)
                 rec[f"{col} {short} (paper)"] = _fmt(b.theirs(row, f"{col} {short}", paper_value(
                     b.paper, 8, c, m, metric, m_p=mp, l_p=lp)), "g")
             if b.has("tuned", "coop"):
-                rec[f"Tuned {short} (ours)"] = b.ours(row, f"Tuned {short}", "tuned", "coop", metric, m_p=mp,
+                est = "rls" if b.has_estimator("tuned", "coop", "rls") else None
+                rec[f"Tuned {short} (ours)"] = b.ours(row, f"Tuned {short}", "tuned", "coop", metric, est, m_p=mp,
                                                       l_p=lp).text(fmt)
         out.append(rec)
     return pd.DataFrame(out)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .tables import K_COUP_TABLE, cell, t975
+from .tables import K_COUP_TABLE, cell, markdown_lines, mean_ci_text
 
 GAIN_FIELDS = ("kp_pos", "kd_pos", "kp_att", "kd_att", "kp_arm", "kd_arm", "swing_stiffness", "swing_damping",
                "k_coup")
@@ -35,16 +35,6 @@ def _vec(x) -> str:
 
 def _change(base: float, new: float) -> float:
     return 100.0 * (new - base) / base if base and np.isfinite(base) else float("nan")
-
-
-def _mean_ci(x) -> str:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if not len(x):
-        return "—"
-    if len(x) == 1:
-        return f"{x[0]:.4g}"
-    return f"{x.mean():.4g} ± {t975(len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)):.2g}"
 
 
 def gains_table(initial, tuned) -> pd.DataFrame:
@@ -68,7 +58,7 @@ def heldout_loss_table(held: pd.DataFrame) -> pd.DataFrame:
         ok = np.isfinite(base) & np.isfinite(new)
         out.append({"experiment": exp, "vehicles": int(len(piv)),
                     "of which training points": int(g[g["gains"] == "tuned"]["in_training"].sum()),
-                    "Table 4 loss": _mean_ci(base), "tuned loss": _mean_ci(new),
+                    "Table 4 loss": mean_ci_text(base), "tuned loss": mean_ci_text(new),
                     "change [%]": f"{_change(base[ok].mean(), new[ok].mean()):+.1f}" if ok.any() else "—",
                     "vehicles improved": f"{int((new[ok] < base[ok]).sum())}/{int(ok.sum())}",
                     "non-finite": int((~ok).sum())})
@@ -116,12 +106,6 @@ def heldout_metrics(rows: pd.DataFrame) -> tuple[pd.DataFrame, dict]:
     return pd.DataFrame(recs), summary
 
 
-def _md(df: pd.DataFrame) -> list[str]:
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(" --- " for _ in cols) + "|"]
-    return lines + ["| " + " | ".join(str(v) for v in r) + " |" for r in df.itertuples(index=False)]
-
-
 def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame, rows: pd.DataFrame) -> Path:
     """Write ``out/TUNING.md`` (and ``out/tuning/heldout_metrics.csv``); return its path."""
     out = Path(out)
@@ -154,17 +138,17 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame, rows:
                  for k in ("tracking", "swing", "effort", "domain") if f"term_{k}" in hist)
              + " (tracking in m², swing in rad²).", "",
              f"![loss curve]({Path('tuning') / 'loss_curve.png'})", "",
-             "## Gains", ""] + _md(gains_table(result.initial, result.gains)) + [
+             "## Gains", ""] + markdown_lines(gains_table(result.initial, result.gains)) + [
              "", "Assumption 2 (violation <= 0 holds): " + ", ".join(f"{k}: {v:+.3g}"
                                                                        for k, v in info["violations"].items()) + ".",
              "", "## Held-out tuning loss", "",
              f"The training loss (forward only, {spec.plant.value} plant, no sensor noise) on the vehicles of the "
              f"`tuned` rows: the sweep's Monte-Carlo seeds (base seed {spec.base_seed}), Table 4 (k_coup 1) vs tuned.",
-             ""] + _md(heldout_loss_table(held))
+             ""] + markdown_lines(heldout_loss_table(held))
     metrics, summ = heldout_metrics(rows)
     lines += ["", "## Held-out sweep metrics", "",
               f"Each experiment's rows from the sweep engine ({spec.plant.value} plant, the spec's sensor noise and "
-              f"gusts), mean ± 95 % interval over seeds and points.", ""] + _md(metrics)
+              f"gusts), mean ± 95 % interval over seeds and points.", ""] + markdown_lines(metrics)
     if summ:
         rb, rt, rc, rn, n = summ["rms_error_m"]
         sb, st, sc, sn, _ = summ["max_swing_deg"]

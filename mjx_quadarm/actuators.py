@@ -84,6 +84,12 @@ def rotor_thrusts(act: ActuatorParams, omega):
     return act.kf * omega**2
 
 
+def applied_input(act: ActuatorParams, omega, tau_joint):
+    """The input ``u`` actually acting (rotor speeds through the allocation, lagged joint torques) (6,)."""
+    A = allocation_matrix(act).astype(omega.dtype)
+    return jnp.concatenate([A @ rotor_thrusts(act, omega), tau_joint])
+
+
 def hover_omega(vehicle: VehicleParams, act: ActuatorParams):
     """Rotor speed [rad/s] at which four rotors carry the whole vehicle's weight."""
     return jnp.sqrt(vehicle.m_total * vehicle.g / (4.0 * act.kf)) * jnp.ones(4)

@@ -43,12 +43,13 @@ def _cmd_run(args) -> int:
 
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
-                     args.plant, args.out, plot=not args.no_plot, horizon_s=args.horizon, gains=args.gains)
+                     args.plant, args.out, seed=args.seed, plot=not args.no_plot, horizon_s=args.horizon,
+                     gains=args.gains, estimator=args.estimator, model=args.model, sysid=args.sysid)
     except ValueError as e:
         raise UsageError(str(e)) from None
     keys = ("status", "rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg",
             "settling_time_s", "overshoot_pct", "steady_state_error_cm", "tendon_stretch_max", "slack_fraction",
-            "wall_time_s")
+            "mp_hat_final", "rls_convergence_time_s", "wall_time_s")
     for k in keys:
         v = row[k]
         print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
@@ -121,6 +122,25 @@ def _cmd_tune(args) -> int:
     print()
     print(engine.format_table(metrics))
     print(f"\nwrote {args.out}/tuning/gains.toml and {path}")
+    return 0
+
+
+def _cmd_sysid(args) -> int:
+    from .spec import SpecError
+    from .sysid import run_sysid
+
+    try:
+        params, summary, per_dof = run_sysid(args.spec, args.out,
+                                             progress=lambda m: print(m, file=sys.stderr, flush=True))
+    except (SpecError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    from analysis.sysid import correlation_table, parameter_table
+    from .engine import format_table
+
+    print(format_table(parameter_table(params)))
+    print()
+    print(format_table(correlation_table(summary, per_dof)))
+    print(f"\nalpha {summary['alpha'].mean():.3f}; wrote {args.out}/params.parquet, summary.parquet, SYSID.md")
     return 0
 
 
@@ -223,6 +243,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default=None, help="swing compensation of mcg: none | arm | uav | coop (default none; "
                                                 "tuned: the gains file's mode)")
     p.add_argument("--gains", default=None, help="gains TOML for --controller tuned (quadarm tune writes one)")
+    p.add_argument("--estimator", default="none", help="none | rls (payload-mass RLS feeding the mcg law's model)")
+    p.add_argument("--sysid", default=None, help="a quadarm sysid folder: fly its Monte-Carlo vehicle --seed")
+    p.add_argument("--model", default="nominal", help="the controller's model: nominal | identified | hybrid "
+                                                      "(identified and hybrid need --sysid)")
+    p.add_argument("--seed", type=int, default=0, help="Monte-Carlo vehicle of --sysid (default 0)")
     p.add_argument("--k-coup", type=float, default=1.0, help="coupling gain in [0, 1] (mcg, mode != none)")
     p.add_argument("--mass", type=float, required=True, help="payload mass m_p [kg]")
     p.add_argument("--length", type=float, required=True, help="cable length l_p [m]")
@@ -251,6 +276,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--devices", type=int, default=None, help="evaluation sweep: use the first N local devices")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (a log line per step and chunk)")
     p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("sysid", help="identify the model's masses and inertias from excitation flights (eq. 38) and "
+                                     "fuse them with the theory (eqs. 39-42)")
+    p.add_argument("spec", help="sysid spec (TOML), e.g. sweeps/sysid.toml")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_cmd_sysid)
 
     p = sub.add_parser("tables", help="rebuild the paper's Tables 5-9 from a sweep folder (Markdown and CSV)")
     p.add_argument("dir", help="sweep folder (the --out of quadarm sweep)")

@@ -64,9 +64,10 @@ class RowInputs(NamedTuple):
     accel: np.ndarray  # [m/s^2]
     n_active: np.ndarray  # int32, steps of this rollout
     gains: object  # the controller's gains pytree
+    model_factors: np.ndarray  # (13,) the controller's masses and inertias relative to the nominal (sysid)
 
 
-def row_inputs(rows, controller: str, tuned_gains=None) -> RowInputs:
+def row_inputs(rows, controller: str, tuned_gains=None, sysid_models=None) -> RowInputs:
     """A chunk's inputs; ``tuned`` rows all get ``tuned_gains``, the others Table 4's with their k_coup."""
     from .controllers import ControllerName, default_gains
 
@@ -80,8 +81,15 @@ def row_inputs(rows, controller: str, tuned_gains=None) -> RowInputs:
     import jax
 
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x, np.float32) for x in xs]), *gains)
+    factors = np.ones((len(rows), 13), np.float32)
+    if "model" in rows:
+        for i, (s, m) in enumerate(zip(rows["seed"], rows["model"])):
+            if m != "nominal":
+                if sysid_models is None:
+                    raise SpecError(f"model: {m!r} rows need sweep.sysid")
+                factors[i] = sysid_models.factors[(int(s), m)]
     return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), f32("speed"), f32("accel"),
-                     rows["n_steps"].to_numpy(np.int32), stacked)
+                     rows["n_steps"].to_numpy(np.int32), stacked, factors)
 
 
 def _pad(tree, size: int):
@@ -103,17 +111,21 @@ def _slice(tree, lo: int, hi: int):
 
 
 # ---------------------------------------------------------------------------------------------- the traced program
-def make_batch_fn(plant, spec: SweepSpec, scenario: str, controller: str, mode: str, n_steps: int):
+def make_batch_fn(plant, spec: SweepSpec, scenario: str, controller: str, mode: str, n_steps: int,
+                  estimator: str = "none"):
     """``f(RowInputs batch) -> (MetricsCarry, true VehicleParams, GustDraw)``, vmapped, not yet jitted."""
     import jax
     import jax.numpy as jnp
 
     from . import montecarlo as mcarlo
     from . import trajectories as traj
+    from . import estimation
     from .params import PlantParams, nominal_params
     from .rollout import RolloutExtras, make_rollout
+    from .sysid import scale_vehicle
 
-    roll = make_rollout(plant, controller, mode, scenario, n_steps, noise=spec.noise_on, gusts=spec.gust_on)
+    roll = make_rollout(plant, controller, mode, scenario, n_steps, noise=spec.noise_on, gusts=spec.gust_on,
+                        estimator=estimator)
     nominal = nominal_params()
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     act = jax.tree_util.tree_map(f32, nominal.actuator)
@@ -121,13 +133,15 @@ def make_batch_fn(plant, spec: SweepSpec, scenario: str, controller: str, mode: 
     pert = jax.tree_util.tree_map(f32, spec.perturbation)
     noise = jax.tree_util.tree_map(f32, spec.noise)
     gust = jax.tree_util.tree_map(f32, spec.gust)
+    rls = estimation.cast(estimation.RLSParams(), jnp.float32)
 
     def one(inp: RowInputs):
         keys = mcarlo.row_keys(spec.base_seed, inp.seed)
-        model = base._replace(mp=inp.m_p, lp=inp.l_p)  # the controller's (nominal) model of the grid point
-        true_v = mcarlo.perturb(keys.perturb, model, pert)
+        nominal_v = base._replace(mp=inp.m_p, lp=inp.l_p)  # the grid point's nominal vehicle
+        true_v = mcarlo.perturb(keys.perturb, nominal_v, pert)
+        model = scale_vehicle(nominal_v, inp.model_factors)  # the controller's model (nominal: factors 1)
         draw = mcarlo.draw_gust(keys.gust, gust)
-        extras = RolloutExtras(inp.n_active, keys.noise, noise, gust, draw)
+        extras = RolloutExtras(inp.n_active, keys.noise, noise, gust, draw, rls)
         mc, _ = roll(PlantParams(true_v, act), model, inp.gains, traj.ScenarioParams(inp.speed, inp.accel), extras)
         return mc, true_v, draw
 
@@ -181,17 +195,18 @@ def compile_group(plant, spec: SweepSpec, rows, devices, batch: int, budget_byte
     mesh = Mesh(np.asarray(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     nd = len(devices)
-    sample = row_inputs(rows.iloc[:1], first["controller"], spec.tuned_gains)
+    sample = row_inputs(rows.iloc[:1], first["controller"], spec.tuned_gains, spec.sysid_models)
+    estimator = str(first.get("estimator", "none"))
     law = ControllerName(first["controller"]).law.value  # tuned and mcg rows share one program (gains are inputs)
     structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.base_seed, spec.perturbation,
-                 spec.noise, spec.gust, first["scenario"], law, first["mode"], n_steps,
+                 spec.noise, spec.gust, first["scenario"], law, first["mode"], estimator, n_steps,
                  tuple(d.id for d in devices))
     while True:
         batch = max(nd, -(-batch // nd) * nd)
         key = structure + (batch,)
         compiled = _COMPILED.get(key)
         if compiled is None:
-            fn = make_batch_fn(plant, spec, first["scenario"], law, first["mode"], n_steps)
+            fn = make_batch_fn(plant, spec, first["scenario"], law, first["mode"], n_steps, estimator)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
             compiled = _COMPILED[key] = jax.jit(fn).lower(args).compile()
@@ -389,7 +404,7 @@ def _run_chunk(comp: _Compiled, rows, spec: SweepSpec, prov: dict, out: Path, ch
     import pandas as pd
 
     t0 = time.perf_counter()
-    inputs = row_inputs(rows, rows["controller"].iloc[0], spec.tuned_gains)
+    inputs = row_inputs(rows, rows["controller"].iloc[0], spec.tuned_gains, spec.sysid_models)
     parts = []
     for lo in range(0, len(rows), comp.batch):
         hi = min(lo + comp.batch, len(rows))
@@ -402,9 +417,8 @@ def _run_chunk(comp: _Compiled, rows, spec: SweepSpec, prov: dict, out: Path, ch
     df = pd.concat([rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True),
                     pd.DataFrame(metrics_rows)], axis=1)
     df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant.value)
-    df.insert(df.columns.get_loc("plant") + 1, "model", "nominal")
-    df.insert(df.columns.get_loc("model") + 1, "estimator", "none")
     df["settled"] = df["settled"].astype("boolean")  # null where the scenario has no settling time
+    df["rls_converged"] = df["rls_converged"].astype("boolean")  # null without an estimator
     for k, v in prov.items():
         df[k] = v
     df["chunk"] = chunk.index
@@ -420,7 +434,7 @@ def summary(rows):
 
     if rows.empty:
         return pd.DataFrame()
-    keys = ["experiment", "controller", "mode", "k_coup"]
+    keys = ["experiment", "controller", "mode", "k_coup"] + (["estimator"] if "estimator" in rows else [])
     g = rows.groupby(keys, sort=False)
     table = pd.DataFrame({
         "rollouts": g.size(),

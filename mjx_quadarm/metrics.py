@@ -16,6 +16,10 @@ Definitions (our readings, also in ``docs/controllers.md``):
   under 5 % of its post-braking peak. The running "last time above 5 % of the peak so far" is
   exactly the offline value, because the peak itself is above 5 % of itself;
 - never settled: ``settled = False`` and ``settling_time_s`` = the window length;
+- estimator rollouts: ``mp_hat_final``, ``mp_hat_min``, ``mp_hat_max`` [kg] and
+  ``rls_convergence_time_s``: from the start of the run until the estimate stays within 5 % of
+  the true payload mass to the end (``rls_converged`` False and NaN if it does not); NaN / null
+  without an estimator;
 - ``diverged``: a non-finite state or |roll| or |pitch| past 90 deg; the rollout is frozen from
   then on (its metrics stop updating); ``left_domain``: Definition 1's domain left at some time.
 """
@@ -57,6 +61,10 @@ class MetricsCarry(NamedTuple):
     overshoot: jnp.ndarray  # max signed excursion past the step target along its direction [m]
     ss_sum: jnp.ndarray  # sum of distances to the step target over the window's tail [m]
     ss_n: jnp.ndarray
+    mp_hat: jnp.ndarray  # payload-mass estimate, last [kg] (NaN without an estimator)
+    mp_hat_min: jnp.ndarray  # smallest and largest estimate over the run [kg]
+    mp_hat_max: jnp.ndarray
+    t_mp_outside: jnp.ndarray  # last time the estimate was outside 5 % of the truth [s]
 
 
 def init(dtype=jnp.float32) -> MetricsCarry:
@@ -64,7 +72,20 @@ def init(dtype=jnp.float32) -> MetricsCarry:
     i = jnp.zeros((), jnp.int32)
     f = jnp.zeros((), bool)
     return MetricsCarry(z, z, i, z, z, jnp.zeros(3, dtype), z - jnp.inf, i, i, f, z + jnp.nan, f, z + jnp.nan,
-                        z - jnp.inf, z, z - jnp.inf, z, i)
+                        z - jnp.inf, z, z - jnp.inf, z, i, z + jnp.nan, z + jnp.inf, z - jnp.inf, z - jnp.inf)
+
+
+ESTIMATE_BAND = 0.05  # an estimate within 5 % of the truth has converged (issue 7)
+
+
+def update_estimate(c: MetricsCarry, t, m_hat, mp_true) -> MetricsCarry:
+    """Fold in the payload-mass estimate at time ``t`` (only rollouts with an estimator call this)."""
+    live = ~c.diverged
+    outside = jnp.abs(m_hat - mp_true) > ESTIMATE_BAND * mp_true
+    return c._replace(mp_hat=jnp.where(live, m_hat, c.mp_hat),
+                      mp_hat_min=jnp.where(live, jnp.minimum(c.mp_hat_min, m_hat), c.mp_hat_min),
+                      mp_hat_max=jnp.where(live, jnp.maximum(c.mp_hat_max, m_hat), c.mp_hat_max),
+                      t_mp_outside=jnp.where(live & outside, t, c.t_mp_outside))
 
 
 def is_diverged(q, qd):
@@ -121,6 +142,7 @@ def update(scenario: Scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_l
         t_left_domain=jnp.where(left_now, t, c.t_left_domain),
         last_unsettled=jnp.where(in_win & unsettled, t, c.last_unsettled),
         peak=peak, overshoot=overshoot, ss_sum=ss_sum, ss_n=ss_n,
+        mp_hat=c.mp_hat, mp_hat_min=c.mp_hat_min, mp_hat_max=c.mp_hat_max, t_mp_outside=c.t_mp_outside,
     )
 
 
@@ -154,6 +176,15 @@ def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
         size = float(np.linalg.norm(np.subtract(STEP_TO, STEP_FROM)))
         out["overshoot_pct"] = float(max(float(g["overshoot"]), 0.0) / size * 100.0)
         out["steady_state_error_cm"] = float(g["ss_sum"] / g["ss_n"] * 100.0) if g["ss_n"] > 0 else np.nan
+    est = bool(np.isfinite(g["mp_hat"]))
+    out["mp_hat_final"] = float(g["mp_hat"]) if est else np.nan
+    out["mp_hat_min"] = float(g["mp_hat_min"]) if est else np.nan
+    out["mp_hat_max"] = float(g["mp_hat_max"]) if est else np.nan
+    last_out = float(g["t_mp_outside"])
+    converged = est and not bool(g["diverged"]) and last_out < float(g["n_steps"]) * dt - 1.5 * dt
+    out["rls_converged"] = converged if est else None
+    out["rls_convergence_time_s"] = (max(last_out + dt, 0.0) if np.isfinite(last_out) else 0.0) if converged \
+        else np.nan
     if g["diverged"]:
         out["status"], out["status_time_s"] = "diverged", float(g["t_diverged"])
     elif g["left_domain"]:

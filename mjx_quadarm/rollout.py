@@ -14,9 +14,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import estimation as est
 from . import metrics
 from . import montecarlo as mcarlo
 from . import trajectories as traj
+from .actuators import applied_input
 from .attitude import desired_rotation, feedforward_rates
 from .controllers import AttitudeFF, ControllerName, make_controller
 from .measurement import cable_length, payload_position
@@ -37,6 +39,7 @@ class Sample(NamedTuple):
     omega_rotor: jnp.ndarray
     cable_length: jnp.ndarray
     shaping: jnp.ndarray
+    mp_hat: jnp.ndarray  # the estimator's payload mass [kg] (the model's m_p without one)
 
 
 class RolloutExtras(NamedTuple):
@@ -46,6 +49,7 @@ class RolloutExtras(NamedTuple):
       so rollouts of different horizons share one compiled scan.
     noise_key, noise: sensor-noise key and standard deviations (``montecarlo.SensorNoise``).
     gust, gust_draw: the gust's shape and this rollout's start time and heading.
+    rls: the payload-mass estimator's settings (used when the rollout is built with ``estimator="rls"``).
     """
 
     n_active: jnp.ndarray
@@ -53,14 +57,15 @@ class RolloutExtras(NamedTuple):
     noise: mcarlo.SensorNoise
     gust: mcarlo.Gust
     gust_draw: mcarlo.GustDraw
+    rls: est.RLSParams = est.RLSParams()
 
 
 def default_extras(n_steps: int, dtype=jnp.float32) -> RolloutExtras:
-    """No noise, no gust, every step active."""
+    """No noise, no gust, every step active, the paper's RLS settings."""
     z = jnp.zeros((), dtype)
     return RolloutExtras(jnp.asarray(n_steps, jnp.int32), jax.random.PRNGKey(0),
                          mcarlo.SensorNoise(*([z] * len(mcarlo.SensorNoise._fields))),
-                         mcarlo.Gust(z, z + 1, z, z), mcarlo.GustDraw(z, z))
+                         mcarlo.Gust(z, z + 1, z, z), mcarlo.GustDraw(z, z), est.cast(est.RLSParams(), dtype))
 
 
 def n_steps_for(horizon_s: float, dt: float) -> int:
@@ -88,14 +93,24 @@ def attitude_feedforward(scenario: traj.Scenario, sp: traj.ScenarioParams, model
     return AttitudeFF(*feedforward_rates(R_d_of_t, t))
 
 
+ESTIMATORS = ("none", "rls")
+
+
 def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_steps: int,
-                 record_every: int | None = None, noise: bool = False, gusts: bool = False):
+                 record_every: int | None = None, noise: bool = False, gusts: bool = False,
+                 estimator: str = "none"):
     """Build ``rollout(plant_params, model, gains, sp, extras=None) -> (MetricsCarry, samples | None)``.
 
     ``record_every``: record a ``Sample`` every that many steps (``None``: no time series).
     ``noise``, ``gusts``: compile in sensor noise and the wind gust of ``extras``
     (``RolloutExtras``; without it every step is active and there is neither).
+    ``estimator="rls"``: the payload-mass RLS of ``estimation`` runs on the measurements, and the
+    controller's model uses its estimate (certainty equivalence: thrust and ``M``); the
+    estimate is recorded and its metrics accumulated.
     """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator: unknown estimator {estimator!r}; choose from {', '.join(ESTIMATORS)}")
+    rls = estimator == "rls"
     scenario = traj.Scenario(scenario)
     control = make_controller(controller, mode)
     needs_ff = ControllerName(controller).law is ControllerName.MCG
@@ -117,7 +132,7 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
             return attitude_feedforward(scenario, sp, model, t, needs_ff)
 
         def step(carry, k):
-            state, mc = carry
+            state, mc, e = carry
             t = k.astype(dtype) * act.dt
             active = k < extras.n_active
             q, qd = plant.measure(plant_params, state)
@@ -126,29 +141,39 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
             if noise:
                 n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
                 q_meas, qd_meas = q + n[:10], qd + n[10:]
-            u, info = control(gains, model, act, ref, attitude_ff(t), q_meas, qd_meas)
+            ctrl_model = model
+            if rls:
+                e = est.update(extras.rls, e, model, q_meas, qd_meas, act.dt)
+                ctrl_model = model._replace(mp=e.m_hat)
+            u, info = control(gains, ctrl_model, act, ref, attitude_ff(t), q_meas, qd_meas)
             length = cable_length(plant.kind, plant_params.vehicle, state.data.qpos)
             mc_new = metrics.update(scenario, mc, t, window, q, qd, ref.p, length, lp_true)
+            if rls:
+                mc_new = metrics.update_estimate(mc_new, t, e.m_hat, plant_params.vehicle.mp)
             mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
             f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if gusts else None
             new_state = plant.step(plant_params, state, u, f_ext)
+            if rls:
+                e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
             freeze = mc.diverged | ~active
             new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b), state, new_state)
             sample = Sample(t, q, qd, ref.p, payload_position(plant.kind, plant_params.vehicle, state.data.qpos),
-                            u, state.tau_joint, state.omega_rotor, length, info.shaping)
-            return (new_state, mc), sample
+                            u, state.tau_joint, state.omega_rotor, length, info.shaping, ctrl_model.mp)
+            return (new_state, mc, e), sample
 
         state0 = plant.init(plant_params, initial_q(dtype))
-        carry = (state0, metrics.init(dtype))
+        q0, qd0 = plant.measure(plant_params, state0)
+        e0 = est.init(extras.rls, q0, qd0) if rls else None
+        carry = (state0, metrics.init(dtype), e0)
         if record_every is None:
-            (_, mc), _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry, jnp.arange(n_steps))
+            (_, mc, _), _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry, jnp.arange(n_steps))
             return mc, None
 
         def chunk(c, k0):
             c, samples = jax.lax.scan(step, c, k0 + jnp.arange(record_every))
             return c, jax.tree_util.tree_map(lambda x: x[0], samples)
 
-        (_, mc), samples = jax.lax.scan(chunk, carry, record_every * jnp.arange(n_steps // record_every))
+        (_, mc, _), samples = jax.lax.scan(chunk, carry, record_every * jnp.arange(n_steps // record_every))
         return mc, samples
 
     return rollout

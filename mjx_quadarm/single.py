@@ -71,7 +71,8 @@ def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: 
 
 def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float = 1.0, mass: float = 0.24,
         length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
-        seed: int = 0, plot: bool = True, horizon_s: float | None = None, gains: str | Path | None = None):
+        seed: int = 0, plot: bool = True, horizon_s: float | None = None, gains: str | Path | None = None,
+        estimator: str = "none", model: str = "nominal", sysid: str | Path | None = None):
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
@@ -80,6 +81,10 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     stops the run early (default: the end of the scenario's evaluation window, which it then cuts).
     ``controller="tuned"`` with ``gains`` (a gains TOML from ``quadarm tune``) runs the mcg law
     with those gains and their ``k_coup``; ``mode=None`` then means the file's mode.
+    ``estimator="rls"``: the payload-mass RLS in the loop (mcg law; its estimate is the time
+    series ``mp_hat``). ``sysid``: a ``quadarm sysid`` folder; the plant is then that folder's
+    Monte-Carlo vehicle ``seed`` (perturbed as in a sweep) and ``model`` (``nominal``,
+    ``identified`` or ``hybrid``) is the controller's model of it.
     """
     import jax
     import pandas as pd
@@ -90,21 +95,48 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     tuned_gains, mode, k_coup = resolve_gains(controller, mode, k_coup, gains)
     scenario, controller, mode, plant_kind = check_run_inputs(scenario, controller, mode, k_coup, mass, length,
                                                               speed, plant)
+    if estimator not in ("none", "rls"):
+        raise ValueError(f"estimator: unknown estimator {estimator!r}; choose from none, rls")
+    if estimator == "rls" and controller is ControllerName.PD:
+        raise ValueError("estimator: the rls estimator feeds the mcg law's model; controller 'pd' does not use it")
+    if model not in ("nominal", "identified", "hybrid"):
+        raise ValueError(f"model: unknown model {model!r}; choose from nominal, identified, hybrid")
+    if model != "nominal" and sysid is None:
+        raise ValueError(f"model: {model!r} needs --sysid (a quadarm sysid folder)")
     t_start = time.perf_counter()
     params = nominal_params(mass, length)
+    ctrl_model = params.vehicle
+    if sysid is not None:
+        import jax.numpy as jnp
+
+        from . import montecarlo as mcarlo
+        from .montecarlo import Perturbation
+        from .sysid import load_models, scale_vehicle
+
+        models = load_models(sysid)
+        if model != "nominal" and (int(seed), model) not in models.factors:
+            raise ValueError(f"seed: {seed} was not identified in {sysid}")
+        f32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params.vehicle)
+        truth = mcarlo.perturb(mcarlo.row_keys(models.base_seed, int(seed)).perturb, f32,
+                               Perturbation(*models.perturbation))
+        params = params._replace(vehicle=jax.tree_util.tree_map(np.asarray, truth))
+        if model != "nominal":
+            ctrl_model = jax.tree_util.tree_map(np.asarray, scale_vehicle(f32, models.factors[(int(seed), model)]))
     sp = traj.make_params(scenario, speed)
     gains = tuned_gains if tuned_gains is not None else default_gains(controller, k_coup)
     window = effective_window(scenario, sp, horizon_s)
     n_active = n_steps_for(window[1], params.actuator.dt)
     n = n_active + (-n_active) % RECORD_EVERY
     plant_obj = Plant(plant_kind, params)
-    roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY))
-    mc, samples = jax.device_get(roll(params, params.vehicle, gains, sp, default_extras(n_active)))
+    roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY,
+                                estimator=estimator))
+    mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, default_extras(n_active)))
     row = metrics.finalize(scenario, mc, window, params.actuator.dt)
     inputs = {
         "scenario": scenario.value, "controller": controller.value, "mode": mode.value,
         "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
-        "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": "nominal",
+        "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": model,
+        "estimator": estimator,
         "n_steps": int(n_active), "horizon_s": float(window[1]),
     }
     ts = timeseries_frame(samples)
@@ -151,4 +183,5 @@ def timeseries_frame(samples):
     cols["cable_length"] = np.asarray(samples.cable_length)
     cols["swing_shaping"] = np.asarray(samples.shaping)
     cols["swing_deg"] = np.degrees(np.asarray(swing_angle(q[:, 8], q[:, 9])))
+    cols["mp_hat"] = np.asarray(samples.mp_hat)
     return pd.DataFrame(cols)

@@ -42,6 +42,8 @@ from .mjcf import PlantKind
 from .montecarlo import Gust, Perturbation, SensorNoise
 from .params import nominal_params
 
+ESTIMATORS = ("none", "rls")
+MODELS = ("nominal", "identified", "hybrid")
 MAX_ROWS = 5_000_000  # the expanded row table itself must fit in host memory
 
 
@@ -58,6 +60,8 @@ class Experiment:
     k_coup: tuple[float, ...]
     seeds: tuple[int, ...]
     horizon_s: float | None = None
+    estimator: str = "none"  # "rls": payload-mass RLS in the loop of the mcg-law rows (pd rows keep "none")
+    model: str = "nominal"  # the controllers' model: nominal | identified | hybrid (needs sweep.sysid)
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,8 @@ class SweepSpec:
     tune: TuneSpec | None = None  # a [tune] section: tune first, then sweep (controller variant ``tuned``)
     gains_path: str | None = None  # sweep.gains: a gains TOML for ``tuned`` rows (instead of [tune])
     tuned_gains: object = field(default=None, compare=False)  # MCGGains of ``tuned`` rows, once known
+    sysid_path: str | None = None  # sweep.sysid: a quadarm sysid folder (identified / hybrid models)
+    sysid_models: object = field(default=None, compare=False)  # sysid.IdentifiedModels
 
     @property
     def has_tuned(self) -> bool:
@@ -146,10 +152,13 @@ class SweepSpec:
             "experiments": [{"name": e.name, "scenario": e.scenario.value,
                              "controllers": [f"{c.value}/{m.value}" for c, m in e.controllers],
                              "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
-                             "horizon_s": e.horizon_s} for e in self.experiments],
+                             "horizon_s": e.horizon_s, "estimator": e.estimator, "model": e.model}
+                            for e in self.experiments],
             **({"tune": self.tune.normalized()} if self.tune else {}),
             **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
                if self.gains_path and self.tuned_gains is not None else {}),
+            **({"sysid": {f"{s}/{k}": np.asarray(v, float).tolist() for (s, k), v in
+                          sorted(self.sysid_models.factors.items())}} if self.sysid_models is not None else {}),
         }
 
 
@@ -262,7 +271,8 @@ def _nonneg(x, path):
 
 
 def _experiment(t: dict, path: str, default_seeds) -> Experiment:
-    allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s"}
+    allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s",
+               "estimator", "model"}
     _keys(t, path, allowed)
     for req in ("scenario", "controllers"):
         if req not in t:
@@ -290,17 +300,27 @@ def _experiment(t: dict, path: str, default_seeds) -> Experiment:
             speeds = _list(t["speed"], f"{path}.speed", _speed)
         else:
             speeds = [traj.default_speed(scenario)]
+        if len(masses) * len(lengths) * len(speeds) > MAX_ROWS:  # before building the grid
+            raise SpecError(f"experiment: the grid expands to more than the {MAX_ROWS:,} rollouts one sweep may hold "
+                            f"in memory ({path}: {len(masses)} x {len(lengths)} x {len(speeds)} points); split it "
+                            f"into several specs")
         points = tuple(itertools.product(masses, lengths, speeds))
     k_coup = tuple(_list(t.get("k_coup", [1.0]), f"{path}.k_coup", _k_coup))
     seeds = _seeds(t["seeds"], f"{path}.seeds") if "seeds" in t else default_seeds
     horizon = None
     if "horizon_s" in t:
         horizon = _number(t["horizon_s"], f"{path}.horizon_s")
-        for _, _, v in points:
+        for v in sorted({p[2] for p in points}):
             t0 = float(traj.window(scenario, traj.make_params(scenario, v))[0])
             if horizon <= t0:
                 raise SpecError(f"{path}.horizon_s: {horizon} s ends before the evaluation window starts at {t0:g} s")
-    return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon)
+    estimator = t.get("estimator", "none")
+    if estimator not in ESTIMATORS:
+        raise SpecError(f"{path}.estimator: unknown estimator {estimator!r}; choose from {', '.join(ESTIMATORS)}")
+    model = t.get("model", "nominal")
+    if model not in MODELS:
+        raise SpecError(f"{path}.model: unknown model {model!r}; choose from {', '.join(MODELS)}")
+    return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon, estimator, model)
 
 
 def _points(x, path):
@@ -375,6 +395,37 @@ def _tune(t, sweep_base_seed: int) -> TuneSpec:
                     _int(t.get("base_seed", sweep_base_seed + 1), "tune.base_seed"), k0, weights, tuple(sets))
 
 
+def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
+    """``sweep.sysid``: the identified models, checked against the sweep's Monte-Carlo vehicles."""
+    users = [e for e in experiments if e.model != "nominal"]
+    if "sysid" not in sw:
+        if users:
+            raise SpecError(f"experiment.{users[0].name}.model: {users[0].model!r} needs sweep.sysid (a quadarm sysid "
+                            f"folder)")
+        return None, None
+    if not isinstance(sw["sysid"], str):
+        raise SpecError(f"sweep.sysid: must be the path of a quadarm sysid folder, got {sw['sysid']!r}")
+    folder = Path(sw["sysid"])
+    if not folder.is_absolute() and source != "<string>":
+        folder = Path(source).parent / folder
+    from .sysid import load_models
+
+    try:
+        models = load_models(folder)
+    except ValueError as e:
+        raise SpecError(str(e).replace("sysid:", "sweep.sysid:", 1)) from None
+    if models.base_seed != base_seed or not np.allclose(models.perturbation, tuple(pert)):
+        raise SpecError(f"sweep.sysid: {folder} identified the vehicles of base seed {models.base_seed} and "
+                        f"perturbation {models.perturbation}; this sweep draws base seed {base_seed}, {tuple(pert)}")
+    have = {s for s, _ in models.factors}
+    for e in users:
+        missing = sorted(set(e.seeds) - have)
+        if missing:
+            raise SpecError(f"experiment.{e.name}.seeds: seed {missing[0]} was not identified in {folder} "
+                            f"(it has {sorted(have)})")
+    return str(folder), models
+
+
 def parse(text: str, source: str = "<string>") -> SweepSpec:
     """Parse and validate a spec from TOML text; raise ``SpecError`` naming the first bad field."""
     try:
@@ -386,7 +437,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     if not isinstance(sw, dict):
         raise SpecError("sweep: must be a table [sweep]")
     _keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
-                        "solver_iterations", "ls_iterations", "gains"})
+                        "solver_iterations", "ls_iterations", "gains", "sysid"})
     try:
         plant = PlantKind(sw.get("plant", "tendon"))
     except ValueError:
@@ -451,9 +502,10 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         except ValueError as e:
             raise SpecError(str(e)) from None
         gains_path = str(gp)
+    sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
     spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, base_seed,
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
-                     tuple(experiments), text, tune, gains_path, tuned_gains)
+                     tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models)
     if spec.has_tuned and tune is None and gains_path is None:
         e = next(e for e in experiments if any(c is ControllerName.TUNED for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
@@ -508,10 +560,13 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
             t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
             if e.horizon_s is not None:
                 t1 = min(t1, e.horizon_s)
+            est = e.estimator if c.law is ControllerName.MCG else "none"
             rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c.value, "mode": m.value,
                          "k_coup": k, "m_p": mp, "l_p": lp, "speed": float(sp.speed), "accel": float(sp.accel),
-                         "seed": s, "window_start_s": t0, "horizon_s": t1, "n_steps": n_steps_for(t1, dt)})
+                         "seed": s, "model": e.model, "estimator": est, "window_start_s": t0, "horizon_s": t1,
+                         "n_steps": n_steps_for(t1, dt)})
     df = pd.DataFrame(rows)
     df.insert(0, "row", range(len(df)))
-    df["group"] = df["scenario"] + ":" + df["controller"] + "/" + df["mode"]
+    df["group"] = df["scenario"] + ":" + df["controller"] + "/" + df["mode"] + df["estimator"].map(
+        lambda x: "" if x == "none" else f"+{x}")
     return df

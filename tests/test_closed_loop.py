@@ -57,6 +57,7 @@ def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
     _assert_healthy(TABLE9_ROWS, _batch(tendon_plant, controller, mode, "accel_brake", TABLE9_ROWS))
 
 
+@pytest.mark.slow  # 3.5 min on 2 cores; tests/test_tuning.py checks the tuner's gradient against finite differences
 def test_gradient_of_metric_wrt_gains_is_finite():
     """d(sum of squared tracking error and swing angles) / d(gains) through a 1-s rigid-plant rollout.
 

@@ -1,0 +1,76 @@
+"""``DIR/SYSID.md``: identified parameters against the truth, residual variances, fusion weight, correlations.
+
+The paper reports one number for its hybrid model, a validation correlation of 0.691 (section
+3.3); we report ours per seed and DOF for the theory (nominal), data (eq. 38) and hybrid
+(eq. 42) models, with means and 95 % Student-t intervals over the seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .tables import markdown_lines, mean_ci_text
+
+PAPER_CORRELATION = 0.691
+
+
+def parameter_table(params: pd.DataFrame) -> pd.DataFrame:
+    out = []
+    for p, g in params.groupby("parameter", sort=False):
+        out.append({"parameter": p, "nominal (prior)": f"{g['prior'].iloc[0]:.4g}",
+                    "|error| prior [%]": mean_ci_text(g["error_prior_pct"].abs()),
+                    "|error| identified [%]": mean_ci_text(g["error_identified_pct"].abs()),
+                    "max |error| identified [%]": f"{g['error_identified_pct'].abs().max():.3g}",
+                    "|error| hybrid [%]": mean_ci_text(g["error_hybrid_pct"].abs()),
+                    "information [-]": f"{g['information'].mean():.3g}"})
+    return pd.DataFrame(out)
+
+
+def correlation_table(summary: pd.DataFrame, per_dof: pd.DataFrame) -> pd.DataFrame:
+    rows = [{"DOF": "mean of 10", **{m: mean_ci_text(summary[f"corr_{m}"]) for m in ("theory", "data", "hybrid")},
+             "paper (hybrid)": f"{PAPER_CORRELATION}"}]
+    for d, g in per_dof.groupby("dof", sort=False):
+        rows.append({"DOF": d, **{m: mean_ci_text(g[f"corr_{m}"]) for m in ("theory", "data", "hybrid")}, "paper (hybrid)": ""})
+    return pd.DataFrame(rows)
+
+
+def write_sysid_report(out, spec, params, summary, per_dof, meta) -> Path:
+    out = Path(out)
+    s = summary
+    lines = [f"# System identification: {spec.name}", "",
+             f"Written {time.strftime('%Y-%m-%d %H:%M')} on {meta['device']} (jax {meta['jax_version']}, mjx_quadarm "
+             f"{meta['package_version']}, commit {meta['git_commit']}), {meta['wall_time_s']:.0f} s.", "",
+             f"- {len(spec.seeds)} Monte-Carlo vehicles (base seed {spec.base_seed}) around m_p = {spec.m_p:g} kg, "
+             f"l_p = {spec.l_p:g} m; true masses perturbed {spec.perturbation.sigma_mass:g}, inertias "
+             f"{spec.perturbation.sigma_inertia:g} (relative sigma); the {spec.plant} plant.",
+             f"- Excitation: {spec.excitation.duration_s:g} s at 1 kHz (horizontal chirp {spec.excitation.a_xy:g} m / {spec.excitation.acc_xy:g} m/s², "
+             f"vertical steps {spec.excitation.a_z:g} m, yaw and arm torque chirps {spec.excitation.a_yaw:g} / "
+             f"{spec.excitation.a_arm:g} N m); first {spec.skip_s:g} s left out; "
+             f"{spec.train_fraction:.0%} train / {1 - spec.train_fraction:.0%} validation (chronological).",
+             "- Sensor noise (per sample): " + (", ".join(f"{k} {v:g}" for k, v in spec.noise._asdict().items() if v)
+                                                 or "none") + ".",
+             f"- Eq. 38: lambda = {spec.reg_lambda:g}, prior tolerances {spec.prior_sigma_mass:g} (masses) and "
+             f"{spec.prior_sigma_inertia:g} (inertias); Butterworth {spec.cutoff_hz:g} Hz (zero phase).", "",
+             "## Parameters (over seeds: mean ± 95 % interval of |error| against the truth)", "",
+             "`information`: the diagonal of the data term's normal matrix per training sample, in prior-sigma "
+             "units (large: the data determine the parameter; near 0: the prior does).", ""]
+    lines += markdown_lines(parameter_table(params))
+    lines += ["", "## Residual variances and fusion weight (validation set)", "",
+              f"sigma^2_theory {mean_ci_text(s['sigma2_theory'])}, sigma^2_data {mean_ci_text(s['sigma2_data'])} (row-scaled, "
+              f"dimensionless), alpha = sigma^2_data / (sigma^2_theory + sigma^2_data) = {mean_ci_text(s['alpha'])}.", "",
+              "## Correlation of predicted and measured accelerations (validation set)", ""]
+    lines += markdown_lines(correlation_table(summary, per_dof))
+    hyb, th = s["corr_hybrid"].mean(), s["corr_theory"].mean()
+    lines += ["", f"Hybrid {hyb:.3f} vs theory {th:.3f} (mean over seeds; hybrid ≥ theory in "
+                  f"{int((s['corr_hybrid'] >= s['corr_theory'] - 1e-12).sum())}/{len(s)} seeds); the paper's "
+                  f"{PAPER_CORRELATION} (its hybrid model, its data) is beside it for reference only: the value depends "
+                  f"on the data's noise and excitation as much as on the model.", "",
+              "Files: `params.parquet` (per seed and parameter: truth, prior, identified, hybrid, errors, factors), "
+              "`summary.parquet`, `correlation_per_dof.parquet`, `sysid.json`.", ""]
+    path = out / "SYSID.md"
+    path.write_text("\n".join(lines))
+    return path
