@@ -18,16 +18,29 @@ from .tables import markdown_lines, mean_ci_text
 PAPER_CORRELATION = 0.691
 
 
-def parameter_table(params: pd.DataFrame) -> pd.DataFrame:
+def _error_table(df: pd.DataFrame, key: str, label: str, information: bool) -> pd.DataFrame:
     out = []
-    for p, g in params.groupby("parameter", sort=False):
-        out.append({"parameter": p, "nominal (prior)": f"{g['prior'].iloc[0]:.4g}",
-                    "|error| prior [%]": mean_ci_text(g["error_prior_pct"].abs()),
-                    "|error| identified [%]": mean_ci_text(g["error_identified_pct"].abs()),
-                    "max |error| identified [%]": f"{g['error_identified_pct'].abs().max():.3g}",
-                    "|error| hybrid [%]": mean_ci_text(g["error_hybrid_pct"].abs()),
-                    "information [-]": f"{g['information'].mean():.3g}"})
+    for p, g in df.groupby(key, sort=False):
+        row = {label: p, "nominal (prior)": f"{g['prior'].iloc[0]:.4g}",
+               "|error| prior [%]": mean_ci_text(g["error_prior_pct"].abs()),
+               "|error| identified [%]": mean_ci_text(g["error_identified_pct"].abs()),
+               "max |error| identified [%]": f"{g['error_identified_pct'].abs().max():.3g}",
+               "|error| hybrid [%]": mean_ci_text(g["error_hybrid_pct"].abs())}
+        if information:
+            row["information [-]"] = f"{g['information'].mean():.3g}"
+        row["prior share [-]"] = f"{g['prior_share'].mean():.2g}" if "prior_share" in g else ""
+        out.append(row)
     return pd.DataFrame(out)
+
+
+def parameter_table(params: pd.DataFrame) -> pd.DataFrame:
+    """The 13 parameters of eq. 38: |error| of prior, identified and hybrid, information and prior share."""
+    return _error_table(params, "parameter", "parameter", information=True)
+
+
+def base_table(base: pd.DataFrame) -> pd.DataFrame:
+    """The 11 identifiable (base) parameters: |error| of prior, identified and hybrid, and the prior's share."""
+    return _error_table(base, "base_parameter", "base parameter", information=False)
 
 
 def correlation_table(summary: pd.DataFrame, per_dof: pd.DataFrame) -> pd.DataFrame:
@@ -38,7 +51,7 @@ def correlation_table(summary: pd.DataFrame, per_dof: pd.DataFrame) -> pd.DataFr
     return pd.DataFrame(rows)
 
 
-def write_sysid_report(out, spec, params, summary, per_dof, meta) -> Path:
+def write_sysid_report(out, spec, params, summary, per_dof, meta, base=None) -> Path:
     out = Path(out)
     s = summary
     lines = [f"# System identification: {spec.name}", "",
@@ -54,10 +67,29 @@ def write_sysid_report(out, spec, params, summary, per_dof, meta) -> Path:
              "- Sensor noise (per sample): " + (", ".join(f"{k} {v:g}" for k, v in spec.noise._asdict().items() if v)
                                                  or "none") + ".",
              f"- Eq. 38: lambda = {spec.reg_lambda:g}, prior tolerances {spec.prior_sigma_mass:g} (masses) and "
-             f"{spec.prior_sigma_inertia:g} (inertias); Butterworth {spec.cutoff_hz:g} Hz (zero phase).", "",
-             "## Parameters (over seeds: mean ± 95 % interval of |error| against the truth)", "",
-             "`information`: the diagonal of the data term's normal matrix per training sample, in prior-sigma "
-             "units (large: the data determine the parameter; near 0: the prior does).", ""]
+             f"{spec.prior_sigma_inertia:g} (inertias); Butterworth {spec.cutoff_hz:g} Hz (zero phase).",
+             f"- The flights: max |alpha2| {s['alpha2_max_abs_rad'].max():.2f} rad (joint-2 limit of the tendon "
+             f"plant: 1.05 rad), max swing angle {s['swing_max_rad'].max():.2f} rad.", ""]
+    if base is not None:
+        lines += ["## Identifiable (base) parameters (over seeds: mean ± 95 % interval of |error| against the truth)",
+                  "",
+                  "Two directions of the 13 parameters change no equation of motion for any motion of the assembled "
+                  "vehicle (link 1 turns relative to the UAV only about z, link 2 relative to link 1 only about y): "
+                  "`I1_xx + I1_yy` moved into `I0_xx, I0_yy`, and the mean of `I2_xx, I2_zz` moved into "
+                  "`I1_xx, I1_zz` (`sysid.NULL_DIRECTIONS`). No flight identifies them; what any flight can identify "
+                  "are these 11 combinations (`sysid.BASE_PARAMS`, I1_yy and I2_zz eliminated). On these data the "
+                  f"data term's curvature along the null directions is at most {s['null_information_max'].max():.2g} "
+                  f"lambda (rounding), against {s['weakest_base_information'].min():.3g} lambda for the weakest "
+                  "identifiable direction (the third-smallest eigenvalue of the normal matrix).",
+                  "",
+                  "`prior share`: the share of the estimate that eq. 38's prior decides on exact data (0: the data "
+                  "alone, 1: the prior alone; lambda / (h + lambda) along an eigenvector of the normal matrix).", ""]
+        lines += markdown_lines(base_table(base))
+        lines += [""]
+    lines += ["## The 13 parameters (over seeds: mean ± 95 % interval of |error| against the truth)", "",
+              "`information`: the diagonal of the data term's normal matrix per training sample, in prior-sigma "
+              "units (large: the data determine the parameter; near 0: the prior does). Individual link inertias "
+              "inside the null directions are decided by the prior (see above).", ""]
     lines += markdown_lines(parameter_table(params))
     lines += ["", "## Residual variances and fusion weight (validation set)", "",
               f"sigma^2_theory {mean_ci_text(s['sigma2_theory'])}, sigma^2_data {mean_ci_text(s['sigma2_data'])} (row-scaled, "
@@ -70,6 +102,7 @@ def write_sysid_report(out, spec, params, summary, per_dof, meta) -> Path:
                   f"{PAPER_CORRELATION} (its hybrid model, its data) is beside it for reference only: the value depends "
                   f"on the data's noise and excitation as much as on the model.", "",
               "Files: `params.parquet` (per seed and parameter: truth, prior, identified, hybrid, errors, factors), "
+              "`base_params.parquet` (per seed and base parameter), "
               "`summary.parquet`, `correlation_per_dof.parquet`, `sysid.json`.", ""]
     path = out / "SYSID.md"
     path.write_text("\n".join(lines))

@@ -130,17 +130,18 @@ def _cmd_sysid(args) -> int:
     from .sysid import run_sysid
 
     try:
-        params, summary, per_dof = run_sysid(args.spec, args.out,
-                                             progress=lambda m: print(m, file=sys.stderr, flush=True))
+        params, summary, per_dof, base = run_sysid(args.spec, args.out,
+                                                   progress=lambda m: print(m, file=sys.stderr, flush=True))
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
-    from analysis.sysid import correlation_table, parameter_table
+    from analysis.sysid import base_table, correlation_table
     from .engine import format_table
 
-    print(format_table(parameter_table(params)))
+    print(format_table(base_table(base)))
     print()
     print(format_table(correlation_table(summary, per_dof)))
-    print(f"\nalpha {summary['alpha'].mean():.3f}; wrote {args.out}/params.parquet, summary.parquet, SYSID.md")
+    print(f"\nalpha {summary['alpha'].mean():.3f}; wrote {args.out}/params.parquet, base_params.parquet, "
+          f"summary.parquet, SYSID.md")
     return 0
 
 

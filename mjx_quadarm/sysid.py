@@ -119,6 +119,54 @@ def filtfilt(x, cutoff_hz: float, dt: float):
     return y.reshape(x.shape)
 
 
+# ---------------------------------------------------------------------------------------------- identifiability
+# Two directions of ``xi`` change no equation of motion for any motion of the assembled vehicle
+# (structural, so no flight can identify them; the "regrouping" of Gautier & Khalil's base
+# parameters). Link 1 turns relative to the UAV only about the body z axis, so the UAV and link 1
+# share the angular velocity's x and y components: link 1's x-y inertia enters the UAV's
+# equations only through its rotation-invariant part, added to the UAV's I_xx and I_yy, plus its
+# anisotropy, which turns with alpha1. Link 2 turns relative to link 1 only about link 1's y axis,
+# so the mean of link 2's x and z inertias adds to link 1's x and z inertias in the same way.
+NULL_DIRECTIONS = (
+    {"I0_xx": -1.0, "I0_yy": -1.0, "I1_xx": 1.0, "I1_yy": 1.0},
+    {"I1_xx": 1.0, "I1_zz": 1.0, "I2_xx": -1.0, "I2_zz": -1.0},
+)
+# The 11 identifiable (base) parameters: the masses and seven inertia combinations, each orthogonal
+# to both null directions, chosen by eliminating I1_yy and I2_zz (Khalil's grouping).
+BASE_PARAMS = (
+    ("m0", {"m0": 1.0}), ("m1", {"m1": 1.0}), ("m2", {"m2": 1.0}), ("mp", {"mp": 1.0}),
+    ("I0_xx+I1_yy", {"I0_xx": 1.0, "I1_yy": 1.0}),
+    ("I0_yy+I1_yy", {"I0_yy": 1.0, "I1_yy": 1.0}),
+    ("I0_zz", {"I0_zz": 1.0}),
+    ("I1_xx-I1_yy+I2_zz", {"I1_xx": 1.0, "I1_yy": -1.0, "I2_zz": 1.0}),
+    ("I1_zz+I2_zz", {"I1_zz": 1.0, "I2_zz": 1.0}),
+    ("I2_xx-I2_zz", {"I2_xx": 1.0, "I2_zz": -1.0}),
+    ("I2_yy", {"I2_yy": 1.0}),
+)
+
+
+def combination_matrix(combos) -> np.ndarray:
+    """(len(combos), 13) coefficients of named combinations ``{parameter: coefficient}`` of ``xi``."""
+    C = np.zeros((len(combos), len(PARAMS)))
+    for i, c in enumerate(combos):
+        for name, w in c.items():
+            C[i, PARAMS.index(name)] = w
+    return C
+
+
+def prior_share(H, sigma, lam: float, C) -> np.ndarray:
+    """Share of each combination's estimate that eq. 38's prior decides, in [0, 1], one per row of ``C``.
+
+    ``H``: the data term's normal matrix (summed over samples) in prior-sigma units. For exact data
+    the estimate's error in the sigma-unit direction ``w = C sigma`` is ``lambda (H + lambda I)^-1``
+    applied to the prior's error; its share ``lambda w^T (H + lambda I)^-1 w / w^T w`` is 0 when the data
+    alone decide and 1 when the data say nothing (``lambda / (h + lambda)`` along an eigenvector of ``H``).
+    """
+    W = np.asarray(C) * sigma[None, :]
+    K = np.linalg.inv(H + lam * np.eye(len(sigma)))
+    return lam * np.einsum("ij,jk,ik->i", W, K, W) / np.einsum("ij,ij->i", W, W)
+
+
 # ---------------------------------------------------------------------------------------------- eq. 38 and fusion
 class Identification(NamedTuple):
     xi_prior: np.ndarray  # (13,)
@@ -129,10 +177,14 @@ class Identification(NamedTuple):
     alpha: float
     row_scale: np.ndarray  # (8,) per-DOF divisors of the actuated rows
     information: np.ndarray  # (13,) diagonal of the data term's normal matrix in prior-sigma units
+    normal_matrix: np.ndarray  # (13, 13) the data term's normal matrix, summed, in prior-sigma units
 
 
 def solve_eq38(A, b, xi_prior, sigma, lam: float, row_scale):
-    """Regularized normal equations of eq. 38 (float64 NumPy). ``A`` (N, 10, 13), ``b`` (N, 10)."""
+    """Regularized normal equations of eq. 38 (float64 NumPy). ``A`` (N, 10, 13), ``b`` (N, 10).
+
+    Returns ``(xi, H)``: the estimate and the data term's normal matrix in prior-sigma units.
+    """
     As = (A / row_scale[None, :, None]).reshape(-1, A.shape[-1])
     bs = (b / row_scale[None, :]).reshape(-1)
     # unknowns in prior-sigma units: xi = xi_prior + sigma * z  -> well conditioned despite 1e-4 inertias
@@ -140,7 +192,7 @@ def solve_eq38(A, b, xi_prior, sigma, lam: float, row_scale):
     r = bs - As @ xi_prior
     H = D.T @ D
     z = np.linalg.solve(H + lam * np.eye(len(sigma)), D.T @ r)
-    return xi_prior + sigma * z, np.diag(H) / len(A)
+    return xi_prior + sigma * z, H
 
 
 def mean_sq_residual(A, b, xi, row_scale) -> float:
@@ -163,12 +215,12 @@ def fuse(A_train, b_train, A_val, b_val, xi_prior, sigma, lam: float) -> Identif
     A_val, b_val = A_val[:, ACTUATED], b_val[:, ACTUATED]
     # each DOF's typical generalized force under the prior
     row_scale = np.sqrt(np.mean(np.einsum("nij,j->ni", A_train, xi_prior) ** 2, axis=0)) + 1e-12
-    xi_data, info = solve_eq38(A_train, b_train, xi_prior, sigma, lam, row_scale)
+    xi_data, H = solve_eq38(A_train, b_train, xi_prior, sigma, lam, row_scale)
     s_t = mean_sq_residual(A_val, b_val, xi_prior, row_scale)
     s_d = mean_sq_residual(A_val, b_val, xi_data, row_scale)
     alpha = s_d / (s_t + s_d)
     return Identification(xi_prior, xi_data, alpha * xi_prior + (1 - alpha) * xi_data, s_t, s_d, alpha, row_scale,
-                          info)
+                          np.diag(H) / len(A_train), H)
 
 
 def correlations(pred, meas) -> np.ndarray:
@@ -327,7 +379,9 @@ def identify(spec: SysidSpec, progress=None):
     pred_fn = jax.jit(jax.vmap(lambda v, xi, q, qd, u: predicted_acceleration(from_vector(v, xi), q, qd, u),
                                in_axes=(None, None, 0, 0, 0)))
 
-    params, summary, per_dof = [], [], []
+    params, summary, per_dof, base = [], [], [], []
+    C_base = combination_matrix([c for _, c in BASE_PARAMS])
+    C_null = combination_matrix(NULL_DIRECTIONS)
     for i, seed in enumerate(spec.seeds):
         q, qd, u = q_all[i], qd_all[i], u_all[i]
         k0 = max(1, int(round(spec.skip_s / dt)))
@@ -345,6 +399,13 @@ def identify(spec: SysidSpec, progress=None):
         tr, va = slice(0, n_train), slice(n_train, None)
         ident = fuse(A[tr], b[tr], A[va], b[va], xi_prior, sigma, spec.reg_lambda)
         xi_true = xi_true_all[i]
+        share = prior_share(ident.normal_matrix, sigma, spec.reg_lambda, np.eye(len(PARAMS)))
+        share_base = prior_share(ident.normal_matrix, sigma, spec.reg_lambda, C_base)
+        # the structural null directions, checked on the data: the data term's curvature along them,
+        # in units of lambda (0 up to rounding; the weakest identifiable direction is far above it)
+        V = C_null / sigma[None, :]
+        null_info = np.einsum("ij,jk,ik->i", V, ident.normal_matrix, V) / np.einsum("ij,ij->i", V, V) / spec.reg_lambda
+        eig = np.linalg.eigvalsh(ident.normal_matrix) / spec.reg_lambda
         corr = {}
         for name, xi in (("theory", ident.xi_prior), ("data", ident.xi_data), ("hybrid", ident.xi_hybrid)):
             pred = np.asarray(jax.device_get(pred_fn(template, f32(xi), f32(q[k][va]), f32(qd[k][va]), f32(uk[va]))),
@@ -356,10 +417,20 @@ def identify(spec: SysidSpec, progress=None):
                            "error_prior_pct": 100 * (ident.xi_prior[j] / xi_true[j] - 1),
                            "error_identified_pct": 100 * (ident.xi_data[j] / xi_true[j] - 1),
                            "error_hybrid_pct": 100 * (ident.xi_hybrid[j] / xi_true[j] - 1),
-                           "information": ident.information[j],
+                           "information": ident.information[j], "prior_share": share[j],
                            "factor_identified": ident.xi_data[j] / ident.xi_prior[j],
                            "factor_hybrid": ident.xi_hybrid[j] / ident.xi_prior[j]})
+        for j, (name, _) in enumerate(BASE_PARAMS):
+            val = {m: float(C_base[j] @ x) for m, x in (("truth", xi_true), ("prior", ident.xi_prior),
+                                                        ("identified", ident.xi_data), ("hybrid", ident.xi_hybrid))}
+            base.append({"seed": seed, "base_parameter": name, **val,
+                         **{f"error_{m}_pct": 100 * (val[m] / val["truth"] - 1) for m in ("prior", "identified", "hybrid")},
+                         "prior_share": share_base[j]})
         summary.append({"seed": seed, "n_train": n_train, "n_validation": len(k) - n_train,
+                        "null_information_max": float(null_info.max()),
+                        "weakest_base_information": float(eig[len(NULL_DIRECTIONS)]),
+                        "alpha2_max_abs_rad": float(np.abs(q_all[i][:, 7]).max()),
+                        "swing_max_rad": float(np.abs(q_all[i][:, 8:10]).max()),
                         "sigma2_theory": ident.sigma2_theory, "sigma2_data": ident.sigma2_data, "alpha": ident.alpha,
                         **{f"corr_{m}": float(np.nanmean(c)) for m, c in corr.items()}})
         for j, d in enumerate(DOF_NAMES):
@@ -367,7 +438,7 @@ def identify(spec: SysidSpec, progress=None):
         if progress is not None:
             progress(f"seed {seed}: alpha {ident.alpha:.3f}, correlation theory {np.nanmean(corr['theory']):.3f}, "
                      f"data {np.nanmean(corr['data']):.3f}, hybrid {np.nanmean(corr['hybrid']):.3f}")
-    return pd.DataFrame(params), pd.DataFrame(summary), pd.DataFrame(per_dof)
+    return pd.DataFrame(params), pd.DataFrame(summary), pd.DataFrame(per_dof), pd.DataFrame(base)
 
 
 def run_sysid(spec, out, progress=print):
@@ -383,22 +454,23 @@ def run_sysid(spec, out, progress=print):
         spec = load_spec(spec)
     out = Path(out)
     t0 = time.perf_counter()
-    params, summary, per_dof = identify(spec, progress)
+    params, summary, per_dof, base = identify(spec, progress)
     wall = time.perf_counter() - t0
     dev = jax.devices()[0]
     meta = {"spec": spec.normalized(), "config_hash": config_hash(spec.normalized()), "package_version": __version__,
             "git_commit": git_commit(), "jax_version": jax.__version__, "device": f"{dev.platform}:{dev.device_kind}",
             "wall_time_s": wall, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
-    for df in (params, summary, per_dof):
+    for df in (params, summary, per_dof, base):
         df["config_hash"] = meta["config_hash"]
     write_parquet_atomic(params, out / "params.parquet")
+    write_parquet_atomic(base, out / "base_params.parquet")
     write_parquet_atomic(summary, out / "summary.parquet")
     write_parquet_atomic(per_dof, out / "correlation_per_dof.parquet")
     (out / "sysid.json").write_text(json.dumps(meta, indent=1))
     from analysis.sysid import write_sysid_report
 
-    write_sysid_report(out, spec, params, summary, per_dof, meta)
-    return params, summary, per_dof
+    write_sysid_report(out, spec, params, summary, per_dof, meta, base)
+    return params, summary, per_dof, base
 
 
 class IdentifiedModels(NamedTuple):

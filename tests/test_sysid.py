@@ -39,35 +39,71 @@ def flights_spec():
     return text.replace("seeds = 4", "seeds = 2")
 
 
+def test_two_null_directions_change_no_equation_and_eleven_combinations_are_identifiable(x64):
+    """The structural identifiability of eq. 38's 13 parameters, on random states (float64): both
+    ``NULL_DIRECTIONS`` leave every row of the regression unchanged, the stacked actuated rows have
+    rank 11, and the 11 ``BASE_PARAMS`` are orthogonal to the null directions and complete."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_quadarm.params import nominal_vehicle
+
+    v = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), nominal_vehicle())
+    rng = np.random.default_rng(3)
+    n = 64
+    q = np.concatenate([rng.normal(0, 1, (n, 3)), rng.uniform(-0.8, 0.8, (n, 3)), rng.uniform(-3, 3, (n, 1)),
+                        rng.uniform(-1, 1, (n, 3))], axis=1)
+    qd, qdd, u = rng.normal(0, 2, (n, 10)), rng.normal(0, 5, (n, 10)), rng.normal(0, 1, (n, 6))
+    A, _ = jax.vmap(sysid.regression_rows, in_axes=(None, 0, 0, 0, 0))(v, *(jnp.asarray(x) for x in (q, qd, qdd, u)))
+    A = np.asarray(A)  # (n, 10, 13)
+    C_null = sysid.combination_matrix(sysid.NULL_DIRECTIONS)
+    for d in C_null:
+        assert np.linalg.norm(A @ d) <= 1e-12 * np.linalg.norm(A) * np.linalg.norm(d)
+    xi = np.asarray(sysid.to_vector(v))
+    s = np.linalg.svd((A[:, sysid.ACTUATED] * xi).reshape(-1, 13), compute_uv=False)
+    assert s[10] > 1e-8 * s[0] and s[11] < 1e-12 * s[0], s / s[0]  # exactly two null directions
+    C_base = sysid.combination_matrix([c for _, c in sysid.BASE_PARAMS])
+    np.testing.assert_array_equal(C_base @ C_null.T, 0.0)
+    assert np.linalg.matrix_rank(np.vstack([C_base, C_null])) == 13
+
+
 def test_sysid_recovers_perturbed_parameters_on_noise_free_data_and_hybrid_beats_theory_with_noise(flights_spec):
-    """Issue 7's acceptance on the tendon plant: noise-free, masses within 1 % and inertias within 5 %;
-    with the spec's sensor noise, the hybrid model's validation correlation is at least the theory's."""
+    """Issue 7's acceptance on the tendon plant: noise-free, masses within 1 % and the identifiable
+    inertia combinations the flight determines within 5 %; with the spec's sensor noise, the hybrid
+    model's validation correlation is at least the theory's."""
     clean = sysid.parse_spec(flights_spec.split("[montecarlo.noise]")[0])
-    params, summary, _ = sysid.identify(clean)
+    params, summary, _, base = sysid.identify(clean)
     masses = params[params["parameter"].isin(["m0", "m1", "m2", "mp"])]
     assert masses["error_prior_pct"].abs().max() > 1.0  # the truth really is away from the prior
     assert masses["error_identified_pct"].abs().max() <= 1.0, masses
-    # inertias the flight determines (information x N >= 1, i.e. >= 100 lambda: the prior's pull under 1 %)
-    n = summary["n_train"].iloc[0]
-    info = params.groupby("parameter")["information"].mean() * n
-    determined = [p for p in info.index if p.startswith("I") and info[p] >= 1.0]
-    assert set(determined) >= {"I0_xx", "I0_yy", "I0_zz"}
-    inertias = params[params["parameter"].isin(determined)]
+    # on the flight's data the null directions carry no information, every base direction some
+    assert (summary["null_information_max"] < 1e-6).all() and (summary["weakest_base_information"] > 1e-3).all()
+    # inertia combinations the flight determines (the prior decides under 2 % of them)
+    share = base.groupby("base_parameter")["prior_share"].max()
+    determined = [p for p in share.index if p.startswith("I") and share[p] <= 0.02]
+    assert set(determined) >= {"I0_xx+I1_yy", "I0_yy+I1_yy", "I0_zz", "I1_zz+I2_zz"}
+    inertias = base[base["base_parameter"].isin(determined)]
+    assert inertias["error_prior_pct"].abs().max() > 5.0  # the prior alone would miss them
     assert inertias["error_identified_pct"].abs().max() <= 5.0, inertias
-    # link 1 turns only about its own axis relative to the UAV, so its x and y inertias add to the
-    # UAV's in every equation: only the sums are identifiable, and they are
-    hidden = ["I1_xx", "I1_yy"]
-    by = params.set_index(["seed", "parameter"])
-    for seed in params["seed"].unique():
-        for a in "xy":
-            total = lambda c: by.loc[(seed, f"I0_{a}{a}"), c] + by.loc[(seed, f"I1_{a}{a}"), c]  # noqa: E731
-            assert total("identified") == pytest.approx(total("truth"), rel=0.01)
-    assert (info[hidden] < 0.1).all()  # and the data say so: less information than 10 lambda
     noisy = sysid.parse_spec(flights_spec)
-    _, summary_n, per_dof = sysid.identify(noisy)
+    _, summary_n, per_dof, _ = sysid.identify(noisy)
     assert np.all(np.isfinite(summary_n[["corr_theory", "corr_data", "corr_hybrid", "alpha"]].to_numpy()))
     assert (summary_n["corr_hybrid"] >= summary_n["corr_theory"]).all(), summary_n
     assert len(per_dof) == 2 * 10
+
+
+def test_on_exact_data_eq38_recovers_all_eleven_base_parameters(flights_spec):
+    """The rigid plant integrates exactly the 10-DOF model, so its noise-free flights are exact
+    data: with the prior made negligible (lambda 1e-6) eq. 38 must recover every identifiable
+    parameter (float32 flights: to 0.5 %). With the paper's lambda 0.01 the prior keeps the weakly
+    excited combinations near the nominal values; that is reported, not tested, here."""
+    text = flights_spec.split("[montecarlo.noise]")[0].replace('plant = "tendon"', 'plant = "rigid"')
+    spec = sysid.parse_spec(text.replace("reg_lambda = 0.01", "reg_lambda = 1e-6"))
+    _, summary, _, base = sysid.identify(spec)
+    assert len(base) == 2 * 11
+    assert base["error_prior_pct"].abs().max() > 5.0
+    assert base["error_identified_pct"].abs().max() <= 0.5, base
+    assert (summary["null_information_max"] < 1e-6 * summary["weakest_base_information"]).all()
 
 
 @pytest.mark.parametrize("edit,field", [
