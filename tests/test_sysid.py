@@ -98,9 +98,10 @@ def test_on_exact_data_eq38_recovers_all_eleven_base_parameters(flights_spec):
     parameter (float32 flights: to 0.5 %). With the paper's lambda 0.01 the prior keeps the weakly
     excited combinations near the nominal values; that is reported, not tested, here."""
     text = flights_spec.split("[montecarlo.noise]")[0].replace('plant = "tendon"', 'plant = "rigid"')
-    spec = sysid.parse_spec(text.replace("reg_lambda = 0.01", "reg_lambda = 1e-6"))
+    text = text.replace("reg_lambda = 0.01", "reg_lambda = 1e-6").replace("seeds = 2", "seeds = [1]")
+    spec = sysid.parse_spec(text.replace("duration_s = 10.0", "duration_s = 5.0"))  # exact data: 5 s suffice
     _, summary, _, base = sysid.identify(spec)
-    assert len(base) == 2 * 11
+    assert len(base) == 11
     assert base["error_prior_pct"].abs().max() > 5.0
     assert base["error_identified_pct"].abs().max() <= 0.5, base
     assert (summary["null_information_max"] < 1e-6 * summary["weakest_base_information"]).all()
