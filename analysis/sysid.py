@@ -67,9 +67,13 @@ def write_sysid_report(out, spec, params, summary, per_dof, meta, base=None) -> 
              "- Sensor noise (per sample): " + (", ".join(f"{k} {v:g}" for k, v in spec.noise._asdict().items() if v)
                                                  or "none") + ".",
              f"- Eq. 38: lambda = {spec.reg_lambda:g}, prior tolerances {spec.prior_sigma_mass:g} (masses) and "
-             f"{spec.prior_sigma_inertia:g} (inertias); Butterworth {spec.cutoff_hz:g} Hz (zero phase).",
-             f"- The flights: max |alpha2| {s['alpha2_max_abs_rad'].max():.2f} rad (joint-2 limit of the tendon "
-             f"plant: 1.05 rad), max swing angle {s['swing_max_rad'].max():.2f} rad.", ""]
+             f"{spec.prior_sigma_inertia:g} (inertias), rows weighted by "
+             + ("each DOF's residual standard deviation (feasible GLS)" if spec.weighting == "residual"
+                else "each DOF's RMS generalized force") + f"; Butterworth {spec.cutoff_hz:g} Hz (zero phase).",
+             f"- The flights ({spec.integrator} integrator): max |alpha2| {s['alpha2_max_abs_rad'].max():.2f} rad (joint-2 limit of the tendon "
+             f"plant: 1.05 rad), max swing angle {s['swing_max_rad'].max():.2f} rad; identified model physical "
+             f"(every mass and inertia positive) in {int(s['physical_identified'].sum())}/{len(s)} seeds, hybrid in "
+             f"{int(s['physical_hybrid'].sum())}/{len(s)}.", ""]
     if base is not None:
         lines += ["## Identifiable (base) parameters (over seeds: mean ± 95 % interval of |error| against the truth)",
                   "",

@@ -87,7 +87,10 @@ def row_inputs(rows, controller: str, tuned_gains=None, sysid_models=None) -> Ro
             if m != "nominal":
                 if sysid_models is None:
                     raise SpecError(f"model: {m!r} rows need sweep.sysid")
-                factors[i] = sysid_models.factors[(int(s), m)]
+                try:
+                    factors[i] = sysid_models.model_factors(int(s), m)
+                except ValueError as e:
+                    raise SpecError(f"model: {e}") from None
     return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), f32("speed"), f32("accel"),
                      rows["n_steps"].to_numpy(np.int32), stacked, factors)
 

@@ -121,7 +121,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
                                Perturbation(*models.perturbation))
         params = params._replace(vehicle=jax.tree_util.tree_map(np.asarray, truth))
         if model != "nominal":
-            ctrl_model = jax.tree_util.tree_map(np.asarray, scale_vehicle(f32, models.factors[(int(seed), model)]))
+            ctrl_model = jax.tree_util.tree_map(np.asarray, scale_vehicle(f32, models.model_factors(int(seed), model)))
     sp = traj.make_params(scenario, speed)
     gains = tuned_gains if tuned_gains is not None else default_gains(controller, k_coup)
     window = effective_window(scenario, sp, horizon_s)

@@ -423,6 +423,11 @@ def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
         if missing:
             raise SpecError(f"experiment.{e.name}.seeds: seed {missing[0]} was not identified in {folder} "
                             f"(it has {sorted(have)})")
+        for seed in e.seeds:
+            try:
+                models.model_factors(seed, e.model)
+            except ValueError as err:
+                raise SpecError(f"experiment.{e.name}.model: {err}") from None
     return str(folder), models
 
 

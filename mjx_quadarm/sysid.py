@@ -24,6 +24,11 @@ as in a sweep, keys ``row_keys(base_seed, seed)``), on the spec's plant, sampled
    the prior decides only the directions the data do not excite. The cable length is taken as measured (the truth's
    ``l_p``, as a tape measure gives it), not identified: it is geometry, and the model is not
    linear in it.
+   ``weighting = "residual"`` solves it a second time with each DOF's rows divided by its residual
+   standard deviation from the first solve (feasible GLS: on clean data the prior then has almost
+   no say; with noisy data it lets the errors-in-variables bias through, see docs/sysid.md).
+   The flights use ``integrator = "RK4"`` by default: MuJoCo's semi-implicit Euler at 1 kHz, seen
+   through the central differences, leaves an O(dt) residual that biases weak combinations.
 4. **Fusion (eqs. 39-42).** ``sigma^2_theory``, ``sigma^2_data``: mean squared (row-scaled)
    residual on the validation set; ``alpha = s_data / (s_theory + s_data)``;
    ``X_hybrid = alpha X_theory + (1 - alpha) X_data``. M, C and G are linear in ``xi``, so the hybrid
@@ -203,7 +208,7 @@ def mean_sq_residual(A, b, xi, row_scale) -> float:
 ACTUATED = slice(0, 8)  # the rows eq. 38 uses (see ``fuse``)
 
 
-def fuse(A_train, b_train, A_val, b_val, xi_prior, sigma, lam: float) -> Identification:
+def fuse(A_train, b_train, A_val, b_val, xi_prior, sigma, lam: float, weighting: str = "force") -> Identification:
     """Eq. 38 on the training rows, then eqs. 39-42 on the validation rows.
 
     Only the eight actuated rows enter: the two swing rows have no input (``b = B u = 0``) and
@@ -216,6 +221,13 @@ def fuse(A_train, b_train, A_val, b_val, xi_prior, sigma, lam: float) -> Identif
     # each DOF's typical generalized force under the prior
     row_scale = np.sqrt(np.mean(np.einsum("nij,j->ni", A_train, xi_prior) ** 2, axis=0)) + 1e-12
     xi_data, H = solve_eq38(A_train, b_train, xi_prior, sigma, lam, row_scale)
+    if weighting == "residual":
+        # feasible generalized least squares: weight each DOF's rows by the inverse of its residual
+        # variance at the first estimate, so the data term is a sum of squared standardized residuals
+        # and lambda weighs the prior against what the data are worth (exact data: nothing)
+        res = np.einsum("nij,j->ni", A_train, xi_data) - b_train
+        w_scale = np.sqrt(np.mean(res * res, axis=0)) + 1e-9 * row_scale
+        xi_data, H = solve_eq38(A_train, b_train, xi_prior, sigma, lam, w_scale)
     s_t = mean_sq_residual(A_val, b_val, xi_prior, row_scale)
     s_d = mean_sq_residual(A_val, b_val, xi_data, row_scale)
     alpha = s_d / (s_t + s_d)
@@ -250,6 +262,8 @@ class SysidSpec(NamedTuple):
     excitation: object  # excitation.Excitation
     perturbation: object  # montecarlo.Perturbation
     noise: object  # montecarlo.SensorNoise
+    integrator: str = "RK4"  # MuJoCo integrator of the excitation flights (see ``_flights``)
+    weighting: str = "force"  # eq. 38's row weights: "force" or "residual" (feasible GLS; see ``fuse``)
 
     def normalized(self) -> dict:
         d = self._asdict()
@@ -277,11 +291,15 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
         raise S.SpecError("sysid: the spec has no [sysid] table")
     defaults = {"plant": "tendon", "seeds": 4, "base_seed": 0, "m_p": 0.24, "l_p": 1.15, "train_fraction": 0.7,
                 "reg_lambda": 0.01, "cutoff_hz": 20.0, "prior_sigma_mass": 0.05, "prior_sigma_inertia": 0.10,
-                "skip_s": 0.5}
+                "skip_s": 0.5, "integrator": "RK4", "weighting": "force"}
     S._keys(t, "sysid", set(defaults) | {"name", "excitation"})
     g = {**defaults, **t}
     if g["plant"] not in ("tendon", "rigid"):
         raise S.SpecError(f"sysid.plant: unknown plant {g['plant']!r}; choose from tendon, rigid")
+    if g["integrator"] not in ("RK4", "Euler"):
+        raise S.SpecError(f"sysid.integrator: unknown integrator {g['integrator']!r}; choose from RK4, Euler")
+    if g["weighting"] not in ("residual", "force"):
+        raise S.SpecError(f"sysid.weighting: unknown weighting {g['weighting']!r}; choose from residual, force")
     m_p, l_p = S._mass(g["m_p"], "sysid.m_p"), S._length(g["l_p"], "sysid.l_p")
     frac = S._number(g["train_fraction"], "sysid.train_fraction")
     if not 0.1 <= frac <= 0.9:
@@ -311,7 +329,7 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
 
     return SysidSpec(str(g.get("name", Path(source).stem)), g["plant"], S._seeds(g["seeds"], "sysid.seeds"),
                      S._int(g["base_seed"], "sysid.base_seed"), m_p, l_p, frac, lam, cutoff, sig_m, sig_i, skip, exc,
-                     pert, noise)
+                     pert, noise, g["integrator"], g["weighting"])
 
 
 def load_spec(path) -> SysidSpec:
@@ -343,10 +361,10 @@ def _flights(spec: SysidSpec):
     dt = float(nominal.actuator.dt)
     n = int(round(spec.excitation.duration_s / dt))
     seeds = jnp.asarray(spec.seeds, jnp.int32)
-    key = (spec.plant, n, tuple(spec.seeds), spec.base_seed, tuple(spec.perturbation), tuple(spec.excitation),
+    key = (spec.plant, spec.integrator, n, tuple(spec.seeds), spec.base_seed, tuple(spec.perturbation), tuple(spec.excitation),
            spec.m_p, spec.l_p)
     if key not in _FLIGHTS:  # the flight does not depend on the sensor noise: fly once per process
-        flight = make_flight(Plant(spec.plant), n)
+        flight = make_flight(Plant(spec.plant, integrator=spec.integrator), n)
         pert, ex = f32(spec.perturbation), f32(spec.excitation)
 
         def one(seed):
@@ -397,7 +415,7 @@ def identify(spec: SysidSpec, progress=None):
         qdd_f = filtfilt(qdd, spec.cutoff_hz, dt)
         n_train = int(round(spec.train_fraction * len(k)))
         tr, va = slice(0, n_train), slice(n_train, None)
-        ident = fuse(A[tr], b[tr], A[va], b[va], xi_prior, sigma, spec.reg_lambda)
+        ident = fuse(A[tr], b[tr], A[va], b[va], xi_prior, sigma, spec.reg_lambda, spec.weighting)
         xi_true = xi_true_all[i]
         share = prior_share(ident.normal_matrix, sigma, spec.reg_lambda, np.eye(len(PARAMS)))
         share_base = prior_share(ident.normal_matrix, sigma, spec.reg_lambda, C_base)
@@ -427,6 +445,8 @@ def identify(spec: SysidSpec, progress=None):
                          **{f"error_{m}_pct": 100 * (val[m] / val["truth"] - 1) for m in ("prior", "identified", "hybrid")},
                          "prior_share": share_base[j]})
         summary.append({"seed": seed, "n_train": n_train, "n_validation": len(k) - n_train,
+                        "physical_identified": bool(np.all(ident.xi_data > 0)),
+                        "physical_hybrid": bool(np.all(ident.xi_hybrid > 0)),
                         "null_information_max": float(null_info.max()),
                         "weakest_base_information": float(eig[len(NULL_DIRECTIONS)]),
                         "alpha2_max_abs_rad": float(np.abs(q_all[i][:, 7]).max()),
@@ -480,6 +500,16 @@ class IdentifiedModels(NamedTuple):
     base_seed: int
     perturbation: tuple
     folder: str
+
+    def model_factors(self, seed: int, model: str) -> np.ndarray:
+        """The factors of one seed's model; ``ValueError`` naming the parameter if it is not physical
+        (a mass or inertia that is not positive: noisy data can give that, see docs/sysid.md)."""
+        f = self.factors[(int(seed), model)]
+        bad = [PARAMS[j] for j in range(len(PARAMS)) if not np.isfinite(f[j]) or f[j] <= 0]
+        if bad:
+            raise ValueError(f"sysid: {self.folder} seed {seed}: the {model} model's {bad[0]} is {f[PARAMS.index(bad[0])]:.3g}"
+                             f" x nominal, not physical; use another model or re-identify (docs/sysid.md)")
+        return f
 
 
 def load_models(folder) -> IdentifiedModels:

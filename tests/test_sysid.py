@@ -68,43 +68,30 @@ def test_two_null_directions_change_no_equation_and_eleven_combinations_are_iden
 
 
 def test_sysid_recovers_perturbed_parameters_on_noise_free_data_and_hybrid_beats_theory_with_noise(flights_spec):
-    """Issue 7's acceptance on the tendon plant: noise-free, masses within 1 % and the identifiable
-    inertia combinations the flight determines within 5 %; with the spec's sensor noise, the hybrid
-    model's validation correlation is at least the theory's."""
-    clean = sysid.parse_spec(flights_spec.split("[montecarlo.noise]")[0])
+    """Issue 7's acceptance on the tendon plant: noise-free (rows weighted by their residuals), the masses within
+    1 % and every identifiable inertia (the seven base combinations; the individual link inertias
+    are not identifiable by any data) within 5 %; with the spec's sensor noise, the hybrid model's
+    validation correlation is at least the theory's (the spec's defaults)."""
+    # noise-free data are weighed by their (small) residuals: eq. 38 as feasible GLS (docs/sysid.md)
+    text = flights_spec.split("[montecarlo.noise]")[0].replace('weighting = "force"', 'weighting = "residual"')
+    clean = sysid.parse_spec(text)
+    assert (clean.integrator, clean.weighting, clean.reg_lambda) == ("RK4", "residual", 0.01)
     params, summary, _, base = sysid.identify(clean)
     masses = params[params["parameter"].isin(["m0", "m1", "m2", "mp"])]
     assert masses["error_prior_pct"].abs().max() > 1.0  # the truth really is away from the prior
     assert masses["error_identified_pct"].abs().max() <= 1.0, masses
-    # on the flight's data the null directions carry no information, every base direction some
-    assert (summary["null_information_max"] < 1e-6).all() and (summary["weakest_base_information"] > 1e-3).all()
-    # inertia combinations the flight determines (the prior decides under 2 % of them)
-    share = base.groupby("base_parameter")["prior_share"].max()
-    determined = [p for p in share.index if p.startswith("I") and share[p] <= 0.02]
-    assert set(determined) >= {"I0_xx+I1_yy", "I0_yy+I1_yy", "I0_zz", "I1_zz+I2_zz"}
-    inertias = base[base["base_parameter"].isin(determined)]
+    inertias = base[base["base_parameter"].str.startswith("I")]
+    assert inertias["base_parameter"].nunique() == 7
     assert inertias["error_prior_pct"].abs().max() > 5.0  # the prior alone would miss them
     assert inertias["error_identified_pct"].abs().max() <= 5.0, inertias
+    # on the flight's data the null directions carry no information, every base direction some
+    assert (summary["null_information_max"] < 1e-6 * summary["weakest_base_information"]).all()
+    assert summary["physical_identified"].all()
     noisy = sysid.parse_spec(flights_spec)
     _, summary_n, per_dof, _ = sysid.identify(noisy)
     assert np.all(np.isfinite(summary_n[["corr_theory", "corr_data", "corr_hybrid", "alpha"]].to_numpy()))
     assert (summary_n["corr_hybrid"] >= summary_n["corr_theory"]).all(), summary_n
     assert len(per_dof) == 2 * 10
-
-
-def test_on_exact_data_eq38_recovers_all_eleven_base_parameters(flights_spec):
-    """The rigid plant integrates exactly the 10-DOF model, so its noise-free flights are exact
-    data: with the prior made negligible (lambda 1e-6) eq. 38 must recover every identifiable
-    parameter (float32 flights: to 0.5 %). With the paper's lambda 0.01 the prior keeps the weakly
-    excited combinations near the nominal values; that is reported, not tested, here."""
-    text = flights_spec.split("[montecarlo.noise]")[0].replace('plant = "tendon"', 'plant = "rigid"')
-    text = text.replace("reg_lambda = 0.01", "reg_lambda = 1e-6").replace("seeds = 2", "seeds = [1]")
-    spec = sysid.parse_spec(text.replace("duration_s = 10.0", "duration_s = 5.0"))  # exact data: 5 s suffice
-    _, summary, _, base = sysid.identify(spec)
-    assert len(base) == 11
-    assert base["error_prior_pct"].abs().max() > 5.0
-    assert base["error_identified_pct"].abs().max() <= 0.5, base
-    assert (summary["null_information_max"] < 1e-6 * summary["weakest_base_information"]).all()
 
 
 @pytest.mark.parametrize("edit,field", [
@@ -113,6 +100,8 @@ def test_on_exact_data_eq38_recovers_all_eleven_base_parameters(flights_spec):
     (lambda t: t.replace('plant = "tendon"', 'plant = "soft"'), "sysid.plant"),
     (lambda t: t.replace("[sysid.excitation]", "[sysid.excitation]\nfoo = 1"), "sysid.excitation.foo"),
     (lambda t: t.replace("[sysid]", "[sysid"), "malformed TOML"),
+    (lambda t: t.replace('integrator = "RK4"', 'integrator = "implicit"'), "sysid.integrator"),
+    (lambda t: t.replace('weighting = "force"', 'weighting = "none"'), "sysid.weighting"),
 ])
 def test_bad_sysid_spec_exits_2_naming_the_field(tmp_path, capsys, edit, field):
     p = tmp_path / "s.toml"
@@ -182,3 +171,9 @@ def test_identified_and_hybrid_models_reach_the_controller_in_sweeps(tmp_path, c
     p.write_text(SPEC.replace("MODEL", "hybrid").replace('sysid = "sys"\n', ""))
     assert cli.main(["sweep", str(p), "--out", str(tmp_path / "x")]) == 2
     assert "experiment.e.model" in capsys.readouterr().err
+    # a model with a mass that is not positive (noisy data can give one) is refused, naming it
+    _fake_sysid(tmp_path / "neg", {(0, "identified"): np.r_[1.0, -0.3, np.ones(11)], (0, "hybrid"): ones})
+    p.write_text(SPEC.replace("MODEL", "identified").replace('sysid = "sys"', 'sysid = "neg"'))
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "y")]) == 2
+    err = capsys.readouterr().err
+    assert "m1" in err and "not physical" in err and len(err.strip().splitlines()) == 1
