@@ -522,14 +522,17 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     return spec
 
 
-def load(path: str | Path) -> SweepSpec:
-    """Read and validate a spec file."""
-    path = Path(path)
+def read_spec_text(path: str | Path) -> str:
+    """The text of a spec file; ``SpecError`` in one line if it cannot be read."""
     try:
-        text = path.read_text()
+        return Path(path).read_text()
     except OSError as e:
         raise SpecError(f"spec: cannot read {path}: {e.strerror}") from None
-    return parse(text, str(path))
+
+
+def load(path: str | Path) -> SweepSpec:
+    """Read and validate a spec file."""
+    return parse(read_spec_text(path), str(path))
 
 
 TUNED_K = -1.0  # placeholder k_coup of ``tuned`` rows until the tuned gains are known (``expand`` fills it)

@@ -333,16 +333,9 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
 
 
 def load_spec(path) -> SysidSpec:
-    from pathlib import Path
+    from .spec import read_spec_text
 
-    from .spec import SpecError
-
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise SpecError(f"spec: cannot read {path}: {e.strerror}") from None
-    return parse_spec(text, str(path))
+    return parse_spec(read_spec_text(path), str(path))
 
 
 # ---------------------------------------------------------------------------------------------- the pipeline
