@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from .versions import MujocoPairError, check_mujoco_pair
+
 
 class UsageError(Exception):
     """Bad user input: printed as one line, exit status 2."""
@@ -318,6 +320,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        check_mujoco_pair()
+    except MujocoPairError as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except UsageError as e:
