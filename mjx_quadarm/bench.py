@@ -2,8 +2,8 @@
 
 Three rates, measured in one run on one machine (SPEC section 10):
 
-- ``closed_loop``: the sweep engine's own batched program (``engine.make_batch_fn``): plant,
-  controller, Monte-Carlo perturbation and online metrics, ``vmap`` over the batch;
+- ``closed_loop``: the sweep engine's own batched program (``program.Program``, every row as
+  data): plant, controller, Monte-Carlo perturbation and online metrics, ``vmap`` over the batch;
 - ``physics_mjx``: the same plant and batch (same batched model fields), ``mjx.step`` only,
   with constant hover thrust;
 - ``cpu_mujoco_c``: what a user would otherwise write: MuJoCo C ``mj_step`` stepping the
@@ -45,18 +45,19 @@ def _bench_spec(plant: str):
                  f'scenario = "figure8"\ncontrollers = ["pd"]\n', "bench")
 
 
-def _inputs(batch: int, controller: str, n_steps: int):
+def _inputs(batch: int, controller: str, n_steps: int, mode: str = "none"):
     import pandas as pd
 
     from . import trajectories as traj
-    from .engine import row_inputs
+    from .program import row_inputs
 
     i = np.arange(batch)
     sp = traj.make_params("figure8", 1.5)
     rows = pd.DataFrame({"seed": i, "m_p": 0.10 + 0.40 * (i % 9) / 8, "l_p": 0.50 + 1.50 * (i % 7) / 6,
                          "speed": float(sp.speed), "accel": float(sp.accel), "n_steps": n_steps,
-                         "k_coup": 1.0})
-    return row_inputs(rows, controller)
+                         "k_coup": 1.0, "controller": controller, "mode": mode, "scenario": "figure8",
+                         "estimator": "none"})
+    return row_inputs(rows)
 
 
 def _time(fn, args, repeats: int):
@@ -72,16 +73,20 @@ def _time(fn, args, repeats: int):
 
 
 def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: int, n_steps: int, repeats: int):
+    """The sweep's own program (``program.Program``, every row as data), one call of ``n_steps`` steps."""
     import jax
 
-    from .engine import make_batch_fn
+    from .program import Program, monte_carlo
 
-    fn = make_batch_fn(plant, _bench_spec(plant_name), "figure8", controller, mode, n_steps)
-    args = jax.device_put(_inputs(batch, controller, n_steps))
+    spec = _bench_spec(plant_name)
+    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps)
+    mc = monte_carlo(spec)
+    args = jax.device_put(_inputs(batch, controller, n_steps, mode))
+    carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(args).compile()
+    compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile()
     t_compile = time.perf_counter() - t0
-    return batch * n_steps / _time(compiled, args, repeats), t_compile
+    return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile
 
 
 def physics_rate(plant, batch: int, n_steps: int, repeats: int):
@@ -124,7 +129,7 @@ def _cpu_worker(args):
     from . import trajectories as traj
     from .actuators import hover_omega, lag, mix, rotor_thrusts
     from .attitude import desired_rotation, feedforward_rates
-    from .controllers import AttitudeFF, ControllerName, default_gains, make_controller
+    from .controllers import AttitudeFF, default_gains, law_of, make_controller
     from .measurement import cable_length, measure
     from .mjcf import PlantKind, compile_model
     from .params import nominal_params
@@ -144,7 +149,7 @@ def _cpu_worker(args):
     sp = traj.make_params(scen, 1.5)
     window = traj.window(scen, sp)
     g_vec = jnp.array([0.0, 0.0, p.vehicle.g])
-    needs_ff = ControllerName(controller) is ControllerName.MCG
+    needs_ff = law_of(controller).feedforward
 
     def one(qpos, qvel, omega, tau, mc, t):
         q, qd = measure(kind, p.vehicle, qpos, qvel)

@@ -200,17 +200,18 @@ def _ints(text: str, field: str) -> tuple[int, ...]:
 
 def _cmd_bench(args) -> int:
     from . import bench, engine
-    from .controllers import ControllerName, SwingMode
+    from .controllers import check_mode, law_of
     from .mjcf import PlantKind
 
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
         if p not in {k.value for k in PlantKind}:
             raise UsageError(f"plants: unknown plant {p!r}; choose from tendon, rigid")
-    if args.controller not in {ControllerName.PD.value, ControllerName.MCG.value}:
-        raise UsageError(f"controller: unknown controller {args.controller!r}; choose from pd, mcg")
-    if args.mode not in {m.value for m in SwingMode} or (args.controller == "pd" and args.mode != "none"):
-        raise UsageError(f"mode: {args.mode!r} is not a swing mode of {args.controller!r}")
+    try:
+        law_of(args.controller)
+        check_mode(args.controller, args.mode)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     batches = _ints(args.batches, "batches") if args.batches else None
     cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
     for name in ("steps", "cpu_steps", "repeats", "workers"):

@@ -32,8 +32,9 @@ paper is silent (also in ``docs/controllers.md``):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import Enum
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -42,7 +43,9 @@ import numpy as np
 from . import dynamics as dyn
 from . import kinematics as kin
 from .attitude import attitude_errors, desired_rotation, hat
+from .actuators import allocation_matrix
 from .params import ActuatorParams, VehicleParams, thrust_bounds
+from .registry import Registry
 from .trajectories import Reference
 
 
@@ -72,6 +75,12 @@ MODE_COLUMNS = {
     SwingMode.UAV: np.r_[np.ones(6), np.zeros(2)],
     SwingMode.COOP: np.ones(8),
 }
+SWING_MODES = tuple(m.value for m in SwingMode)  # a row's ``mode`` is its index here (batch data)
+MODE_TABLE = np.stack([MODE_COLUMNS[SwingMode(m)] for m in SWING_MODES])  # (modes, 8) column masks
+
+
+def mode_index(mode: SwingMode | str) -> int:
+    return SWING_MODES.index(SwingMode(mode).value)
 
 
 class PDGains(NamedTuple):
@@ -155,8 +164,9 @@ def _position_accel(gains, ref: Reference, q, qd):
     return ref.a + gains.kd_pos * (ref.v - qd[0:3]) + gains.kp_pos * (ref.p - q[0:3])
 
 
-def pd_control(gains: PDGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
-    """Traditional PD (Table 4): eqs. 14-19, SO(3) PD without gyroscopic or feed-forward terms."""
+def pd_control(gains: PDGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd,
+               mode=0):
+    """Traditional PD (Table 4): eqs. 14-19, SO(3) PD without gyroscopic or feed-forward terms (no ``mode``)."""
     g_vec = model.g * jnp.asarray(E_Z, q.dtype)
     a_p = _position_accel(gains, ref, q, qd)
     f_T = model.m_total * jnp.linalg.norm(a_p + g_vec)  # eq. 15
@@ -225,45 +235,58 @@ def _attitude_accel(gains: MCGGains, model: VehicleParams, R_d, ff: AttitudeFF, 
     return jnp.linalg.solve(Tb, w_dot - Tb_dot @ eta_dot)
 
 
+def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd,
+            mode=0):
+    """The MCG law (eqs. 23-37) with swing ``mode`` an index of ``SWING_MODES``: a Python int (the
+    branch is chosen when traced) or an int32 array (batch data: the correction is computed and
+    kept only where the mode is not ``none``; ``none`` rows get exactly the nominal command)."""
+    dt = q.dtype
+    g_vec = model.g * jnp.asarray(E_Z, dt)
+    M = dyn.mass_matrix(model, q)
+    h = dyn.coriolis_vector(model, q, qd)
+    G = dyn.gravity_vector(model, q)
+    B_a = dyn.input_matrix(q)[0:8]
+    M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
+    B_pinv = regularized_pinv(B_a, gains.svd_tol)
+    alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
+
+    def accel_command(a_p, extra):
+        """``a_a,d`` for a position acceleration, plus an attitude/arm correction ``extra`` (5,)."""
+        R_d = desired_rotation(a_p + g_vec, ref.yaw)
+        eta_dd = _attitude_accel(gains, model, R_d, ff, q, qd)
+        return jnp.concatenate([a_p, eta_dd + extra[0:3], alpha_dd + extra[3:5]]), R_d
+
+    def law(a_comp):
+        """Eqs. 34-35."""
+        qdd_u = -jnp.linalg.solve(M_uu, M_ua @ a_comp + h[8:] + G[8:])
+        return B_pinv @ (M_aa @ a_comp + M_au @ qdd_u + h[:8] + G[:8])
+
+    a_p = _position_accel(gains, ref, q, qd)
+    a_nom, R_d = accel_command(a_p, jnp.zeros(5, dt))
+    u_nom = law(a_nom)
+    zero = jnp.zeros((), dt)
+    if isinstance(mode, (int, np.integer)) and int(mode) == 0:
+        return u_nom, ControlInfo(zero, zero + 1.0, R_d)
+    cols = jnp.asarray(MODE_TABLE, dt)[mode]
+    kp_u, kd_u = swing_gains(gains, model)
+    r = kd_u * qd[8:] + kp_u * q[8:] - h[8:] - G[8:]  # eq. 28
+    e = M_ua @ a_nom - r  # eq. 29
+    delta = gains.k_coup * wls_correction(M_ua, M_uu, e, cols, gains.eps_wls)
+    a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
+    u_full = law(a_full)
+    s = _shaping_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max)
+    on = jnp.asarray(mode) != 0
+    u = jnp.where(on, u_nom + s * (u_full - u_nom), u_nom)
+    info = ControlInfo(jnp.where(on, _safe_norm(delta), zero), jnp.where(on, s, zero + 1.0),
+                       jnp.where(on, R_d_full, R_d))
+    return u, info
+
+
 def _mcg_control(mode: SwingMode):
-    cols = MODE_COLUMNS[mode]
+    index = mode_index(mode)
 
     def control(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
-        dt = q.dtype
-        g_vec = model.g * jnp.asarray(E_Z, dt)
-        M = dyn.mass_matrix(model, q)
-        h = dyn.coriolis_vector(model, q, qd)
-        G = dyn.gravity_vector(model, q)
-        B_a = dyn.input_matrix(q)[0:8]
-        M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
-        B_pinv = regularized_pinv(B_a, gains.svd_tol)
-        alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
-
-        def accel_command(a_p, extra):
-            """``a_a,d`` for a position acceleration, plus an attitude/arm correction ``extra`` (5,)."""
-            R_d = desired_rotation(a_p + g_vec, ref.yaw)
-            eta_dd = _attitude_accel(gains, model, R_d, ff, q, qd)
-            return jnp.concatenate([a_p, eta_dd + extra[0:3], alpha_dd + extra[3:5]]), R_d
-
-        def mcg_law(a_comp):
-            """Eqs. 34-35."""
-            qdd_u = -jnp.linalg.solve(M_uu, M_ua @ a_comp + h[8:] + G[8:])
-            return B_pinv @ (M_aa @ a_comp + M_au @ qdd_u + h[:8] + G[:8])
-
-        a_p = _position_accel(gains, ref, q, qd)
-        a_nom, R_d = accel_command(a_p, jnp.zeros(5, dt))
-        u_nom = mcg_law(a_nom)
-        if mode is SwingMode.NONE:
-            zero = jnp.zeros((), dt)
-            return u_nom, ControlInfo(zero, zero + 1.0, R_d)
-        kp_u, kd_u = swing_gains(gains, model)
-        r = kd_u * qd[8:] + kp_u * q[8:] - h[8:] - G[8:]  # eq. 28
-        e = M_ua @ a_nom - r  # eq. 29
-        delta = gains.k_coup * wls_correction(M_ua, M_uu, e, jnp.asarray(cols, dt), gains.eps_wls)
-        a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
-        u_full = mcg_law(a_full)
-        s = _shaping_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max)
-        return u_nom + s * (u_full - u_nom), ControlInfo(_safe_norm(delta), s, R_d_full)
+        return mcg_law(gains, model, act, ref, ff, q, qd, index)
 
     return control
 
@@ -309,8 +332,6 @@ def _shaping_scale(model: VehicleParams, act: ActuatorParams, u_nom, du, a_p_nom
     """Largest ``s`` in [0, 1] such that ``u_nom + s du`` keeps every rotor thrust (thrust and
     roll/pitch torque; yaw is the mixer's lowest priority) and both arm torques within bounds, and
     the corrected desired acceleration ``a_p_nom + s d_a_p`` tilts at most ``tilt_max``."""
-    from .actuators import allocation_matrix
-
     dt = u_nom.dtype
     A_inv = jnp.linalg.inv(allocation_matrix(act).astype(dt))
     f_lo, f_hi = thrust_bounds(model, act)
@@ -326,17 +347,68 @@ def _shaping_scale(model: VehicleParams, act: ActuatorParams, u_nom, du, a_p_nom
 ControlFn = Callable[..., tuple]
 
 
+@dataclass(frozen=True)
+class Law:
+    """A control law the closed loop can run; registered in ``LAWS`` under its name.
+
+    control: ``(gains, model, act, ref, ff, q, q_dot, mode) -> (u, ControlInfo)`` for one vehicle;
+      ``mode`` is an index of ``SWING_MODES`` (Python int or int32 batch data);
+    default_gains: ``k_coup -> gains`` (a pytree; Table 4's where the law is the paper's);
+    modes: the swing modes it accepts; feedforward: whether it uses the attitude feed-forward
+    ``AttitudeFF`` (the loop computes it only for rows that need it); estimator: whether its model
+    may take the RLS payload-mass estimate.
+    """
+
+    name: str
+    control: ControlFn
+    default_gains: Callable[[float], Any]
+    modes: tuple[str, ...] = ("none",)
+    feedforward: bool = False
+    estimator: bool = False
+
+
+LAWS: Registry[Law] = Registry("controller")
+LAWS.register("pd", Law("pd", pd_control, lambda k_coup=0.0: pd_gains()))
+LAWS.register("mcg", Law("mcg", mcg_law, mcg_gains, SWING_MODES, feedforward=True, estimator=True))
+#: Controller variants: a name that runs a registered law with gains from a gains TOML.
+VARIANTS = {"tuned": "mcg"}
+
+
+def controller_names() -> tuple[str, ...]:
+    return LAWS.names() + tuple(VARIANTS)
+
+
+def law_of(name: str) -> Law:
+    """The registered law a controller name runs (``tuned`` runs ``mcg``)."""
+    name = str(getattr(name, "value", name))
+    if name in VARIANTS:
+        return LAWS.get(VARIANTS[name])
+    if name not in LAWS:
+        raise ValueError(f"controller: unknown controller {name!r}; choose from {', '.join(controller_names())}")
+    return LAWS.get(name)
+
+
+def check_mode(controller: str, mode: str) -> str:
+    """``mode`` if the controller's law accepts it, else ``ValueError`` naming the field."""
+    law = law_of(controller)
+    if mode not in law.modes:
+        if law.modes == ("none",):
+            raise ValueError(f"mode: controller {str(controller)!r} has no swing compensation, got mode {mode!r}")
+        raise ValueError(f"mode: unknown swing mode {mode!r} of {str(controller)!r}; choose from "
+                         f"{', '.join(law.modes)}")
+    return mode
+
+
 def make_controller(name: ControllerName | str, mode: SwingMode | str = SwingMode.NONE) -> ControlFn:
     """``control(gains, model, act, ref, ff, q, q_dot) -> (u, ControlInfo)`` for a controller and mode.
 
     ``pd`` takes no mode (``none`` only); ``tuned`` is the ``mcg`` law.
     """
-    name, mode = ControllerName(name).law, SwingMode(mode)
-    if name is ControllerName.PD:
-        if mode is not SwingMode.NONE:
-            raise ValueError(f"mode: controller 'pd' has no swing compensation, got mode {mode.value!r}")
-        return pd_control
-    return _mcg_control(mode)
+    mode = SwingMode(mode).value
+    law = law_of(name)
+    check_mode(name, mode)
+    index = mode_index(mode)
+    return lambda gains, model, act, ref, ff, q, qd: law.control(gains, model, act, ref, ff, q, qd, index)
 
 
 def default_gains(name: ControllerName | str, k_coup: float = 1.0):
@@ -344,7 +416,20 @@ def default_gains(name: ControllerName | str, k_coup: float = 1.0):
 
     ``tuned`` has no defaults: its gains come from a gains TOML (``io.read_gains``).
     """
-    name = ControllerName(name)
-    if name is ControllerName.TUNED:
-        raise ValueError("controller: 'tuned' needs a gains file (quadarm tune writes one)")
-    return pd_gains() if name is ControllerName.PD else mcg_gains(k_coup)
+    name = str(getattr(name, "value", name))
+    if name in VARIANTS:
+        raise ValueError(f"controller: {name!r} needs a gains file (quadarm tune writes one)")
+    return law_of(name).default_gains(k_coup)
+
+
+def gains_by_law(controller: str, k_coup: float, gains=None) -> dict:
+    """Every registered law's gains (a dict pytree, the per-row gains of the loop): ``gains`` (or
+    the controller's defaults at ``k_coup``) for the controller's own law, defaults elsewhere."""
+    own = law_of(controller).name
+    out = {}
+    for law in LAWS.entries():
+        if law.name == own:
+            out[law.name] = gains if gains is not None else default_gains(controller, k_coup)
+        else:
+            out[law.name] = law.default_gains(0.0)
+    return out

@@ -1,12 +1,12 @@
 """The sweep engine: a spec's rows, batched by ``vmap``, sharded over local devices, to Parquet chunks.
 
-``sweep(spec, out)`` expands the spec (``spec.expand``), groups the rows by structure (scenario,
-controller, swing mode: what changes the traced program), and splits each group into chunks of
-``chunk_size`` rows. A group is compiled once, for one batch shape and the longest horizon in
-the group (shorter rollouts freeze after their own ``n_steps``); a chunk is padded to that
-shape, sharded over the local devices along its batch axis (``jax.sharding``), run, reduced to
-one row per rollout (``metrics.finalize``) and written as ``out/rows/chunk-NNNNN.parquet``
-through an atomic rename. The chunk plan depends only on the spec, so a rerun after an
+``sweep(spec, out)`` expands the spec (``spec.expand``) and splits its rows, longest horizons
+first, into chunks of ``chunk_size`` rows that mix experiments, scenarios and controllers. Every
+row is data (``program.RowInputs``), so one program, compiled once per plant for one batch shape
+(``program.Program``), runs every chunk: a chunk is padded to that shape, sharded over the local
+devices along its batch axis (``jax.sharding``), advanced segment by segment until its longest
+row ends (shorter rollouts freeze after their own ``n_steps``), reduced to one row per rollout
+(``metrics.finalize``) and written as ``out/rows/chunk-NNNNN.parquet`` through an atomic rename. The chunk plan depends only on the spec, so a rerun after an
 interruption (even ``kill -9``) computes exactly the chunks whose files are missing;
 ``out/manifest.json`` holds the spec's config hash, and a different spec is refused.
 
@@ -35,64 +35,20 @@ EXCLUDE_FROM_EQUALITY = ("wall_time_s", "chunk_wall_time_s")  # provenance that 
 
 class Chunk(NamedTuple):
     index: int
-    group: str
     rows: np.ndarray  # row ids (positions in the expanded table)
 
 
 def plan_chunks(rows, chunk_size: int) -> list[Chunk]:
-    """Chunks of at most ``chunk_size`` rows of one group, groups in order of first appearance."""
-    chunks = []
-    for group in dict.fromkeys(rows["group"]):
-        ids = rows.index[rows["group"] == group].to_numpy()
-        for start in range(0, len(ids), chunk_size):
-            chunks.append(Chunk(len(chunks), group, ids[start:start + chunk_size]))
-    return chunks
+    """Chunks of at most ``chunk_size`` rows, longest horizons first (rows of every experiment,
+    scenario and controller mix: one program serves them all, and a chunk costs its longest
+    horizon, so rows of similar length share a chunk). Depends only on the spec."""
+    order = np.lexsort((rows["row"].to_numpy(), -rows["n_steps"].to_numpy()))
+    ids = rows.index.to_numpy()[order]
+    return [Chunk(i, ids[start:start + chunk_size]) for i, start in enumerate(range(0, len(ids), chunk_size))]
 
 
 def chunk_path(out: Path, index: int) -> Path:
     return out / ROWS_DIR / f"chunk-{index:05d}.parquet"
-
-
-# ---------------------------------------------------------------------------------------------- batch inputs
-class RowInputs(NamedTuple):
-    """The per-rollout leaves a chunk is batched over (leading axis: rollouts)."""
-
-    seed: np.ndarray  # int32
-    m_p: np.ndarray  # [kg], the grid point (the controller's model; the truth is perturbed around it)
-    l_p: np.ndarray  # [m]
-    speed: np.ndarray  # [m/s]
-    accel: np.ndarray  # [m/s^2]
-    n_active: np.ndarray  # int32, steps of this rollout
-    gains: object  # the controller's gains pytree
-    model_factors: np.ndarray  # (13,) the controller's masses and inertias relative to the nominal (sysid)
-
-
-def row_inputs(rows, controller: str, tuned_gains=None, sysid_models=None) -> RowInputs:
-    """A chunk's inputs; ``tuned`` rows all get ``tuned_gains``, the others Table 4's with their k_coup."""
-    from .controllers import ControllerName, default_gains
-
-    f32 = lambda c: rows[c].to_numpy(np.float32)  # noqa: E731
-    if ControllerName(controller) is ControllerName.TUNED:
-        if tuned_gains is None:
-            raise SpecError("controller: 'tuned' rows need tuned gains ([tune] or sweep.gains)")
-        gains = [tuned_gains] * len(rows)
-    else:
-        gains = [default_gains(controller, float(k)) for k in rows["k_coup"]]
-    import jax
-
-    stacked = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x, np.float32) for x in xs]), *gains)
-    factors = np.ones((len(rows), 13), np.float32)
-    if "model" in rows:
-        for i, (s, m) in enumerate(zip(rows["seed"], rows["model"])):
-            if m != "nominal":
-                if sysid_models is None:
-                    raise SpecError(f"model: {m!r} rows need sweep.sysid")
-                try:
-                    factors[i] = sysid_models.model_factors(int(s), m)
-                except ValueError as e:
-                    raise SpecError(f"model: {e}") from None
-    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), f32("speed"), f32("accel"),
-                     rows["n_steps"].to_numpy(np.int32), stacked, factors)
 
 
 def _pad(tree, size: int):
@@ -113,44 +69,6 @@ def _slice(tree, lo: int, hi: int):
     return jax.tree_util.tree_map(lambda x: x[lo:hi], tree)
 
 
-# ---------------------------------------------------------------------------------------------- the traced program
-def make_batch_fn(plant, spec: SweepSpec, scenario: str, controller: str, mode: str, n_steps: int,
-                  estimator: str = "none"):
-    """``f(RowInputs batch) -> (MetricsCarry, true VehicleParams, GustDraw)``, vmapped, not yet jitted."""
-    import jax
-    import jax.numpy as jnp
-
-    from . import montecarlo as mcarlo
-    from . import trajectories as traj
-    from . import estimation
-    from .params import PlantParams, nominal_params
-    from .rollout import RolloutExtras, make_rollout
-    from .sysid import scale_vehicle
-
-    roll = make_rollout(plant, controller, mode, scenario, n_steps, noise=spec.noise_on, gusts=spec.gust_on,
-                        estimator=estimator)
-    nominal = nominal_params()
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    act = jax.tree_util.tree_map(f32, nominal.actuator)
-    base = jax.tree_util.tree_map(f32, nominal.vehicle)
-    pert = jax.tree_util.tree_map(f32, spec.perturbation)
-    noise = jax.tree_util.tree_map(f32, spec.noise)
-    gust = jax.tree_util.tree_map(f32, spec.gust)
-    rls = estimation.cast(estimation.RLSParams(), jnp.float32)
-
-    def one(inp: RowInputs):
-        keys = mcarlo.row_keys(spec.base_seed, inp.seed)
-        nominal_v = base._replace(mp=inp.m_p, lp=inp.l_p)  # the grid point's nominal vehicle
-        true_v = mcarlo.perturb(keys.perturb, nominal_v, pert)
-        model = scale_vehicle(nominal_v, inp.model_factors)  # the controller's model (nominal: factors 1)
-        draw = mcarlo.draw_gust(keys.gust, gust)
-        extras = RolloutExtras(inp.n_active, keys.noise, noise, gust, draw, rls)
-        mc, _ = roll(PlantParams(true_v, act), model, inp.gains, traj.ScenarioParams(inp.speed, inp.accel), extras)
-        return mc, true_v, draw
-
-    return jax.vmap(one)
-
-
 def _device_memory_budget(devices) -> float:
     """Bytes a sweep may use per device when the spec leaves it open: half a GPU, a quarter of the RAM."""
     try:
@@ -166,7 +84,7 @@ def _device_memory_budget(devices) -> float:
 
 
 CPU_MAX_BATCH = 128  # rollouts per CPU device and call: larger mcg batches deadlock XLA's CPU runtime (docs/sweeps.md)
-_COMPILED: dict = {}  # compiled programs of this process, by structure and batch shape
+_COMPILED: dict = {}  # compiled programs of this process, by plant, Monte-Carlo model, registries and batch shape
 _PLANTS: dict = {}
 
 
@@ -181,46 +99,82 @@ def _plant(spec: SweepSpec):
 
 class _Compiled(NamedTuple):
     fn: object
+    program: object  # program.Program
     batch: int  # rollouts per call (a multiple of the device count)
     sharding: object
+    replicated: object
     bytes: int
+    compile_s: float
+    new: bool  # compiled by this call (not found in this process's cache)
 
 
-def compile_group(plant, spec: SweepSpec, rows, devices, batch: int, budget_bytes: float) -> _Compiled:
-    """Compile a group's program for ``batch`` rollouts, halving the batch until it fits the budget."""
+def compile_program(plant, spec: SweepSpec, sample, devices, batch: int, budget_bytes: float) -> _Compiled:
+    """Compile the sweep's one program for ``batch`` rollouts, halving the batch until it fits the budget.
+
+    ``sample``: ``RowInputs`` of at least one row (shapes and dtypes only)."""
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from .controllers import ControllerName
+    from .controllers import LAWS
+    from .program import Program, monte_carlo
+    from .trajectories import SCENARIOS
 
-    first = rows.iloc[0]
-    n_steps = int(rows["n_steps"].max())
     mesh = Mesh(np.asarray(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    replicated = NamedSharding(mesh, PartitionSpec())
     nd = len(devices)
-    sample = row_inputs(rows.iloc[:1], first["controller"], spec.tuned_gains, spec.sysid_models)
-    estimator = str(first.get("estimator", "none"))
-    law = ControllerName(first["controller"]).law.value  # tuned and mcg rows share one program (gains are inputs)
-    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.base_seed, spec.perturbation,
-                 spec.noise, spec.gust, first["scenario"], law, first["mode"], estimator, n_steps,
-                 tuple(d.id for d in devices))
+    # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
+    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on,
+                 LAWS.signature(), SCENARIOS.signature(), tuple(d.id for d in devices))
+    gpu = devices[0].platform != "cpu"
+    mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
+                                                               sharding=replicated), monte_carlo(spec))
+    t0 = time.perf_counter()
+    new = False
     while True:
         batch = max(nd, -(-batch // nd) * nd)
         key = structure + (batch,)
-        compiled = _COMPILED.get(key)
-        if compiled is None:
-            fn = make_batch_fn(plant, spec, first["scenario"], law, first["mode"], n_steps, estimator)
+        hit = _COMPILED.get(key)
+        if hit is None:
+            new = True
+            prog = Program(plant, spec.noise_on, spec.gust_on)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
-            compiled = _COMPILED[key] = jax.jit(fn).lower(args).compile()
-        ma = compiled.memory_analysis()  # per device for a sharded program
+            carry = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
+                                           prog.carry_shape(mc, args))
+            k0 = jax.ShapeDtypeStruct((), np.int32)
+            fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
+            hit = _COMPILED[key] = (fn, prog)
+        fn, prog = hit
+        ma = fn.memory_analysis()  # per device for a sharded program
         per_device = 0 if ma is None else (ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
         if per_device <= budget_bytes:
-            return _Compiled(compiled, batch, sharding, int(per_device))
+            return _Compiled(fn, prog, batch, sharding, replicated, int(per_device), time.perf_counter() - t0, new)
         if batch <= nd:
             raise SpecError(f"sweep.memory_budget_mb: one rollout per device needs {per_device / 2**20:.1f} MB, more "
                             f"than the budget of {budget_bytes / 2**20:.1f} MB")
         batch = max(nd, batch // 2)
+
+
+def run_batch(comp: _Compiled, mc, inputs) -> tuple:
+    """Run one padded batch of ``RowInputs`` to its longest row's end: ``(MetricsCarry, true, gust draw)``
+    as NumPy (one program call per ``SEGMENT_STEPS`` steps). ``mc``: ``program.MonteCarlo``."""
+    import jax
+    import jax.numpy as jnp
+
+    mc = jax.device_put(mc, comp.replicated)
+    args = jax.device_put(inputs, comp.sharding)
+    n_max = int(np.max(inputs.row.n_active))
+    shapes = comp.program.carry_shape(mc, args)
+    carry_shardings = comp.fn.input_shardings[0][2]  # made on the devices with the layout the program expects
+    carry = jax.jit(lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes),
+                    out_shardings=carry_shardings)()
+    out = None
+    for k0 in range(0, max(n_max, 1), comp.program.segment_steps):
+        out = comp.fn(mc, args, carry, np.int32(k0))
+        carry = out.carry
+    out = jax.device_get(out)
+    return out.carry.metrics, out.true, out.gust_draw
 
 
 # ---------------------------------------------------------------------------------------------- rows out
@@ -233,8 +187,7 @@ def _finalize_rows(rows, mc, true_v, draw, spec: SweepSpec):
     out = []
     act = nominal_params().actuator
     for i, (_, r) in enumerate(rows.iterrows()):
-        scenario = traj.Scenario(r["scenario"])
-        m = metrics.finalize(scenario, index_tree(mc, i), (r["window_start_s"], r["horizon_s"]), act.dt)
+        m = metrics.finalize(r["scenario"], index_tree(mc, i), (r["window_start_s"], r["horizon_s"]), act.dt)
         tv = index_tree(true_v, i)
         truth = true_param_columns(PlantParams(tv, act))
         extra = {}
@@ -324,6 +277,7 @@ class SweepResult(NamedTuple):
     wall_time_s: float
     steps: int  # active vehicle-steps computed by this call
     sim_time_s: float  # of which running the chunks (compilation excluded)
+    n_programs: int = 0  # sweep programs this call compiled (at most one per plant; 0: reused or nothing to do)
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -337,6 +291,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     import jax
 
     from . import spec as spec_mod
+    from .program import row_inputs
 
     t_start = time.perf_counter()
     if not isinstance(spec, SweepSpec):
@@ -358,6 +313,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         spec = replace(spec, tuned_gains=tune(spec, out, progress).gains)
         if _rows is None:
             rows = spec_mod.expand(spec)  # the tuned rows' k_coup column is known now
+    sim_time, n_programs = 0.0, 0
     if mine:
         local = jax.local_devices()
         if devices is not None:
@@ -368,52 +324,50 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         plant = _plant(spec)
         prov = _provenance(h, local)
         bar = _progress(n_todo, spec.name, progress)
-        compiled: dict[str, _Compiled] = {}
-        by_group = {g: r for g, r in rows.groupby("group", sort=False)}
-        t_sim = 0.0  # seconds spent running chunks (compilation excluded)
+        want = min(spec.chunk_size, max(len(c.rows) for c in mine))
+        if local[0].platform == "cpu":
+            want = min(want, CPU_MAX_BATCH * len(local))
+        bar.set_description(f"{spec.name} compiling")
+        comp = compile_program(plant, spec, row_inputs(rows.iloc[:1], spec.tuned_gains, spec.sysid_models), local,
+                               want, budget)
+        n_programs = 1 if comp.new else 0
+        msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant.value} plant "
+               f"({len(rows)} rows of {rows['scenario'].nunique()} scenarios and "
+               f"{rows[['controller', 'mode', 'estimator']].drop_duplicates().shape[0]} controller variants; batch "
+               f"{comp.batch}, {comp.compile_s:.1f} s)" if comp.new else
+               f"{spec.name}: reusing this process's sweep program for the {spec.plant.value} plant (batch {comp.batch})")
+        print(msg, file=sys.stderr, flush=True)
+        bar.set_description(spec.name)
         try:
             for c in mine:
-                group_rows = by_group[c.group]
-                t_compile = 0.0
-                if c.group not in compiled:
-                    bar.set_description(f"{spec.name} {c.group} compiling")
-                    want = min(spec.chunk_size, len(group_rows))
-                    if local[0].platform == "cpu":
-                        want = min(want, CPU_MAX_BATCH * len(local))
-                    t0 = time.perf_counter()
-                    compiled[c.group] = compile_group(plant, spec, group_rows, local, want, budget)
-                    t_compile = time.perf_counter() - t0
-                bar.set_description(f"{spec.name} {c.group}")
                 t0 = time.perf_counter()
-                n_steps = _run_chunk(compiled[c.group], rows.loc[c.rows], spec, prov, out, c)
+                n_steps = _run_chunk(comp, rows.loc[c.rows], spec, prov, out, c)
                 dt = time.perf_counter() - t0
-                steps_done, t_sim = steps_done + n_steps, t_sim + dt
+                steps_done, sim_time = steps_done + n_steps, sim_time + dt
                 if not progress:  # a log line per chunk instead of the bar
-                    print(f"chunk {c.index}: {c.group}, {len(c.rows)} rollouts, batch {compiled[c.group].batch}, "
-                          f"compile {t_compile:.1f} s, run {dt:.1f} s, {n_steps / dt:.3g} steps/s", file=sys.stderr,
-                          flush=True)
+                    print(f"chunk {c.index}: {len(c.rows)} rollouts, batch {comp.batch}, run {dt:.1f} s, "
+                          f"{n_steps / dt:.3g} steps/s", file=sys.stderr, flush=True)
                 bar.update(len(c.rows))
-                bar.set_postfix_str(f"{steps_done / t_sim:.3g} steps/s")
+                bar.set_postfix_str(f"{steps_done / sim_time:.3g} steps/s")
         finally:
             bar.close()
-        sim_time = t_sim
-    else:
-        sim_time = 0.0
-    return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time)
+    return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time,
+                       n_programs)
 
 
 def _run_chunk(comp: _Compiled, rows, spec: SweepSpec, prov: dict, out: Path, chunk: Chunk) -> int:
     import jax
     import pandas as pd
 
+    from .program import monte_carlo, row_inputs
+
     t0 = time.perf_counter()
-    inputs = row_inputs(rows, rows["controller"].iloc[0], spec.tuned_gains, spec.sysid_models)
+    inputs = row_inputs(rows, spec.tuned_gains, spec.sysid_models)
+    mc = monte_carlo(spec)
     parts = []
     for lo in range(0, len(rows), comp.batch):
         hi = min(lo + comp.batch, len(rows))
-        args = jax.device_put(_pad(_slice(inputs, lo, hi), comp.batch), comp.sharding)
-        res = jax.device_get(comp.fn(args))
-        parts.append(_slice(res, 0, hi - lo))
+        parts.append(_slice(run_batch(comp, mc, _pad(_slice(inputs, lo, hi), comp.batch)), 0, hi - lo))
     mc, true_v, draw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
     metrics_rows = _finalize_rows(rows, mc, true_v, draw, spec)
     wall = time.perf_counter() - t0

@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 
 from .actuators import applied_input
-from .controllers import AttitudeFF, make_controller, pd_gains
+from .controllers import LAWS, pd_gains
+from .loop import Loop, Row, initial_q
 from .params import PlantParams, VehicleParams
-from .trajectories import Reference
+from .trajectories import Reference, ScenarioParams
 
 Z_HOVER = 2.0  # [m]
 T_RISE = 2.0  # [s]
@@ -86,27 +87,27 @@ def torques(ex: Excitation, t):
 
 
 def make_flight(plant, n_steps: int):
-    """``flight(plant_params, model, ex) -> Record`` of ``n_steps`` steps (stacked along axis 0)."""
-    from .rollout import initial_q
-
-    control = make_controller("pd")
+    """``flight(plant_params, model, ex) -> Record`` of ``n_steps`` steps (stacked along axis 0), flown
+    on the sweep's closed loop (``loop.Loop``) with the excitation as its reference and input offset."""
+    law_i = LAWS.index("pd")
 
     def flight(pp: PlantParams, model: VehicleParams, ex: Excitation):
         dtype = jnp.zeros(()).dtype
         g = pd_gains()
         gains = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), g._replace(
             kp_arm=g.kp_arm * 0 + ARM_KP, kd_arm=g.kd_arm * 0 + ARM_KD))
-        q0 = initial_q(dtype)
-        ff = AttitudeFF(jnp.zeros(3, dtype), jnp.zeros(3, dtype))
+        others = {law.name: jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), law.default_gains(0.0))
+                  for law in LAWS.entries() if law.name != "pd"}
+        p_start = initial_q(dtype)[0:3]
+        loop = Loop(plant, reference=lambda t: reference(ex, t, p_start), input_offset=lambda t: torques(ex, t))
+        row = Row(jnp.int32(law_i), jnp.int32(0), jnp.asarray(False), jnp.int32(0),
+                  ScenarioParams(jnp.zeros((), dtype), jnp.zeros((), dtype)), {**others, "pd": gains},
+                  jnp.int32(n_steps))
 
-        def step(state, k):
-            t = k.astype(dtype) * pp.actuator.dt
-            q, qd = plant.measure(pp, state)
-            u, _ = control(gains, model, pp.actuator, reference(ex, t, q0[0:3]), ff, q, qd)
-            new = plant.step(pp, state, u + torques(ex, t))
-            return new, Record(q, qd, applied_input(pp.actuator, new.omega_rotor, new.tau_joint))
+        def record(v):
+            return Record(v.q, v.qd, applied_input(pp.actuator, v.new_state.omega_rotor, v.new_state.tau_joint))
 
-        _, rec = jax.lax.scan(step, plant.init(pp, q0), jnp.arange(n_steps))
+        _, rec = loop.run(pp, model, row, None, n_steps, observe=record)
         return rec
 
     return flight

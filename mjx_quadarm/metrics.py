@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kinematics import swing_angle
-from .trajectories import STEP_FROM, STEP_TO, Scenario
+from .trajectories import SCENARIOS, SETTLE_POSITION, SETTLE_SWING, STEP_FROM, STEP_TO, Scenario
 
 SETTLE_FRACTION = 0.05
 STEADY_STATE_TAIL = 2.0  # s
@@ -93,8 +93,20 @@ def is_diverged(q, qd):
     return ~finite | (jnp.abs(q[3]) > DIVERGED_TILT) | (jnp.abs(q[4]) > DIVERGED_TILT)
 
 
-def update(scenario: Scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp) -> MetricsCarry:
-    """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length)."""
+def _settle_code(scenario):
+    """A scenario (name or ``Scenario``) or its ``settle`` code (int or int32 array) as the code."""
+    if isinstance(scenario, (str, Scenario)):
+        return SCENARIOS.get(scenario).settle
+    return scenario
+
+
+def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp) -> MetricsCarry:
+    """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length).
+
+    ``scenario``: a scenario name, or its ``settle`` code (``trajectories.settle_kind``: batch
+    data, so one program serves rows of every scenario; each row's step or swing bookkeeping is
+    selected by ``where``)."""
+    settle = _settle_code(scenario)
     t0, t1 = window
     live = ~c.diverged
     diverged_now = live & is_diverged(q, qd)
@@ -109,22 +121,20 @@ def update(scenario: Scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_l
     left_now = ok & outside & ~c.left_domain
     stretch = jnp.where(jnp.isfinite(cable_length), cable_length - lp, 0.0)
 
-    if scenario is Scenario.STEP:
-        target = jnp.asarray(STEP_TO, q.dtype)
-        step = target - jnp.asarray(STEP_FROM, q.dtype)
-        dist = jnp.linalg.norm(q[0:3] - target)
-        unsettled = dist > SETTLE_FRACTION * jnp.linalg.norm(step)
-        excursion = jnp.dot(q[0:3] - target, step / jnp.linalg.norm(step))
-        tail = in_win & (t >= t1 - STEADY_STATE_TAIL)
-        peak, overshoot = c.peak, jnp.where(in_win, jnp.maximum(c.overshoot, excursion), c.overshoot)
-        ss_sum, ss_n = c.ss_sum + jnp.where(tail, dist, 0.0), c.ss_n + tail.astype(jnp.int32)
-    elif scenario is Scenario.ACCEL_BRAKE:
-        peak = jnp.where(in_win, jnp.maximum(c.peak, swing), c.peak)
-        unsettled = swing > SETTLE_FRACTION * peak
-        overshoot, ss_sum, ss_n = c.overshoot, c.ss_sum, c.ss_n
-    else:
-        unsettled = jnp.zeros((), bool)
-        peak, overshoot, ss_sum, ss_n = c.peak, c.overshoot, c.ss_sum, c.ss_n
+    is_step = jnp.asarray(settle) == SETTLE_POSITION
+    is_swing = jnp.asarray(settle) == SETTLE_SWING
+    # step: distance to the target, excursion past it along the step, the window's tail
+    target = jnp.asarray(STEP_TO, q.dtype)
+    step = target - jnp.asarray(STEP_FROM, q.dtype)
+    dist = jnp.linalg.norm(q[0:3] - target)
+    excursion = jnp.dot(q[0:3] - target, step / jnp.linalg.norm(step))
+    tail = is_step & in_win & (t >= t1 - STEADY_STATE_TAIL)
+    overshoot = jnp.where(is_step & in_win, jnp.maximum(c.overshoot, excursion), c.overshoot)
+    ss_sum, ss_n = c.ss_sum + jnp.where(tail, dist, 0.0), c.ss_n + tail.astype(jnp.int32)
+    # accel_brake: the swing peak since the window started
+    peak = jnp.where(is_swing & in_win, jnp.maximum(c.peak, swing), c.peak)
+    unsettled = jnp.where(is_step, dist > SETTLE_FRACTION * jnp.linalg.norm(step),
+                          is_swing & (swing > SETTLE_FRACTION * peak))
 
     return MetricsCarry(
         sse=c.sse + jnp.where(in_win, jnp.dot(err, err), 0.0),
@@ -167,12 +177,13 @@ def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
         "slack_fraction": float(g["n_slack"] / max(int(g["n_steps"]), 1)),
         "window_s": t1 - t0,
     }
-    if scenario in (Scenario.STEP, Scenario.ACCEL_BRAKE):
+    settle = SCENARIOS.get(scenario).settle
+    if settle in (SETTLE_POSITION, SETTLE_SWING):
         last = float(g["last_unsettled"])
         settled = bool(last < t1 - 1.5 * dt) and not bool(g["diverged"])
         out["settled"] = settled
         out["settling_time_s"] = (max(last + dt - t0, 0.0) if np.isfinite(last) else 0.0) if settled else t1 - t0
-    if scenario is Scenario.STEP:
+    if settle == SETTLE_POSITION:
         size = float(np.linalg.norm(np.subtract(STEP_TO, STEP_FROM)))
         out["overshoot_pct"] = float(max(float(g["overshoot"]), 0.0) / size * 100.0)
         out["steady_state_error_cm"] = float(g["ss_sum"] / g["ss_n"] * 100.0) if g["ss_n"] > 0 else np.nan

@@ -126,3 +126,18 @@ def gust_force(g: Gust, d: GustDraw, t):
     on = (s >= 0) & (s <= 1)
     mag = jnp.where(on, 0.5 * g.force_n * (1 - jnp.cos(2 * jnp.pi * s)), 0.0)
     return mag * jnp.stack([jnp.cos(d.heading), jnp.sin(d.heading), jnp.zeros_like(d.heading)])
+
+
+class Vehicle(NamedTuple):
+    """One Monte-Carlo vehicle: its true parameters, its keys and its gust draw."""
+
+    true: VehicleParams
+    keys: RowKeys
+    gust_draw: GustDraw
+
+
+def vehicle_for(base_seed, seed, nominal: VehicleParams, p: Perturbation, g: Gust) -> Vehicle:
+    """The Monte-Carlo vehicle ``seed`` of a sweep (or tuning set) with base seed ``base_seed``
+    around the grid point's ``nominal`` vehicle: the one place every caller draws it from."""
+    keys = row_keys(base_seed, seed)
+    return Vehicle(perturb(keys.perturb, nominal, p), keys, draw_gust(keys.gust, g))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 G_WORLD = 9.81  # m/s^2, world frame is z up (SPEC section 1)
@@ -123,9 +124,25 @@ def thrust_bounds(vehicle: VehicleParams, act: ActuatorParams):
     The rotor-speed bounds alone give 4 kf omega_min^2 = 13.7 N to 4 kf omega_max^2 = 33.0 N;
     the ratio bounds use the vehicle's total mass, and the hard cap 28 N applies on top.
     """
-    import jax.numpy as jnp
 
     mg = vehicle.m_total * vehicle.g
     f_lo = jnp.maximum(act.thrust_min_ratio * mg, 4 * act.kf * act.omega_min**2)
     f_hi = jnp.minimum(jnp.minimum(act.thrust_max_ratio * mg, act.thrust_cap), 4 * act.kf * act.omega_max**2)
     return f_lo, f_hi
+
+
+# The 13 masses and principal inertias as one vector xi (sysid, eq. 38; identified models).
+def to_vector(v: VehicleParams):
+    """``xi`` (13,) of a vehicle."""
+    return jnp.concatenate([jnp.stack([jnp.asarray(v.m0), jnp.asarray(v.m1), jnp.asarray(v.m2), jnp.asarray(v.mp)]),
+                            jnp.asarray(v.I0), jnp.asarray(v.I1), jnp.asarray(v.I2)])
+
+
+def from_vector(template: VehicleParams, xi) -> VehicleParams:
+    """``template`` with its masses and inertias from ``xi`` (geometry and g kept)."""
+    return template._replace(m0=xi[0], m1=xi[1], m2=xi[2], mp=xi[3], I0=xi[4:7], I1=xi[7:10], I2=xi[10:13])
+
+
+def scale_vehicle(nominal: VehicleParams, factors) -> VehicleParams:
+    """``nominal`` with every entry of ``xi`` multiplied by ``factors`` (13,) (identified / nominal)."""
+    return from_vector(nominal, to_vector(nominal) * jnp.asarray(factors, jnp.asarray(nominal.mp).dtype))

@@ -9,7 +9,7 @@ import numpy as np
 
 from . import metrics
 from . import trajectories as traj
-from .controllers import ControllerName, SwingMode, default_gains
+from .controllers import VARIANTS, check_mode, default_gains, law_of
 from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_atomic
 from .mjcf import PlantKind
 from .params import nominal_params, thrust_bounds
@@ -26,12 +26,10 @@ def _choice(field: str, value, enum):
 
 def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, plant):
     """Validate user inputs; raise ``ValueError`` naming the first bad field."""
-    scenario = _choice("scenario", scenario, traj.Scenario)
-    controller = _choice("controller", controller, ControllerName)
-    mode = _choice("mode", mode, SwingMode)
+    traj.SCENARIOS.get(scenario)
+    law_of(controller)
+    check_mode(controller, mode)
     plant = _choice("plant", plant, PlantKind)
-    if controller is ControllerName.PD and mode is not SwingMode.NONE:
-        raise ValueError(f"mode: controller 'pd' has no swing compensation, got {mode.value!r}")
     for name, val in (("k-coup", k_coup), ("mass", mass), ("length", length)):
         if not np.isfinite(val):
             raise ValueError(f"{name}: must be a finite number, got {val}")
@@ -58,14 +56,14 @@ def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: 
     """
     from .io import read_gains
 
-    name = _choice("controller", controller, ControllerName)
-    if name is ControllerName.TUNED:
+    law_of(controller)
+    if controller in VARIANTS:
         if gains_path is None:
-            raise ValueError("gains: the 'tuned' controller needs a gains file (--gains, written by quadarm tune)")
+            raise ValueError(f"gains: the {controller!r} controller needs a gains file (--gains, written by quadarm tune)")
         gains, file_mode = read_gains(gains_path)
         return gains, mode or file_mode, float(gains.k_coup)
     if gains_path is not None:
-        raise ValueError(f"gains: only the 'tuned' controller reads a gains file, not {name.value!r}")
+        raise ValueError(f"gains: only the 'tuned' controller reads a gains file, not {controller!r}")
     return None, mode or "none", k_coup
 
 
@@ -97,8 +95,9 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
                                                               speed, plant)
     if estimator not in ("none", "rls"):
         raise ValueError(f"estimator: unknown estimator {estimator!r}; choose from none, rls")
-    if estimator == "rls" and controller is ControllerName.PD:
-        raise ValueError("estimator: the rls estimator feeds the mcg law's model; controller 'pd' does not use it")
+    if estimator == "rls" and not law_of(controller).estimator:
+        raise ValueError(f"estimator: the rls estimator feeds the mcg law's model; controller {controller!r} does not "
+                         f"use it")
     if model not in ("nominal", "identified", "hybrid"):
         raise ValueError(f"model: unknown model {model!r}; choose from nominal, identified, hybrid")
     if model != "nominal" and sysid is None:
@@ -117,8 +116,8 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         if model != "nominal" and (int(seed), model) not in models.factors:
             raise ValueError(f"seed: {seed} was not identified in {sysid}")
         f32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params.vehicle)
-        truth = mcarlo.perturb(mcarlo.row_keys(models.base_seed, int(seed)).perturb, f32,
-                               Perturbation(*models.perturbation))
+        truth = mcarlo.vehicle_for(models.base_seed, int(seed), f32, Perturbation(*models.perturbation),
+                                   mcarlo.Gust()).true
         params = params._replace(vehicle=jax.tree_util.tree_map(np.asarray, truth))
         if model != "nominal":
             ctrl_model = jax.tree_util.tree_map(np.asarray, scale_vehicle(f32, models.model_factors(int(seed), model)))
@@ -133,7 +132,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, default_extras(n_active)))
     row = metrics.finalize(scenario, mc, window, params.actuator.dt)
     inputs = {
-        "scenario": scenario.value, "controller": controller.value, "mode": mode.value,
+        "scenario": scenario, "controller": controller, "mode": mode,
         "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
         "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": model,
         "estimator": estimator,
@@ -149,7 +148,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         if plot:
             from .plotting import plot_run
 
-            title = (f"{scenario.value}: {controller.value}/{mode.value}, k_coup={k_coup:g}, m_p={mass:g} kg, "
+            title = (f"{scenario}: {controller}/{mode}, k_coup={k_coup:g}, m_p={mass:g} kg, "
                      f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind.value} plant — status {row['status']}")
             plot_run(ts, title, out / "run.png")
     return full, ts

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import trajectories as traj
-from .controllers import ControllerName, SwingMode
+from .controllers import VARIANTS, SwingMode, controller_names, law_of
 from .mjcf import PlantKind
 from .montecarlo import Gust, Perturbation, SensorNoise
 from .params import nominal_params
@@ -55,7 +55,7 @@ class SpecError(ValueError):
 class Experiment:
     name: str
     scenario: traj.Scenario
-    controllers: tuple[tuple[ControllerName, SwingMode], ...]
+    controllers: tuple[tuple[str, SwingMode], ...]  # (registered controller or variant, swing mode)
     points: tuple[tuple[float, float, float], ...]  # (m_p [kg], l_p [m], speed [m/s])
     k_coup: tuple[float, ...]
     seeds: tuple[int, ...]
@@ -133,7 +133,7 @@ class SweepSpec:
 
     @property
     def has_tuned(self) -> bool:
-        return any(c is ControllerName.TUNED for e in self.experiments for c, _ in e.controllers)
+        return any(c in VARIANTS for e in self.experiments for c, _ in e.controllers)
 
     @property
     def noise_on(self) -> bool:
@@ -150,7 +150,7 @@ class SweepSpec:
             "solver_iterations": self.solver_iterations, "ls_iterations": self.ls_iterations,
             "perturbation": self.perturbation._asdict(), "noise": self.noise._asdict(), "gust": self.gust._asdict(),
             "experiments": [{"name": e.name, "scenario": e.scenario.value,
-                             "controllers": [f"{c.value}/{m.value}" for c, m in e.controllers],
+                             "controllers": [f"{c}/{m.value}" for c, m in e.controllers],
                              "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
                              "horizon_s": e.horizon_s, "estimator": e.estimator, "model": e.model}
                             for e in self.experiments],
@@ -162,8 +162,9 @@ class SweepSpec:
         }
 
 
-def _has_coupling(controller: ControllerName, mode: SwingMode) -> bool:
-    return controller is ControllerName.MCG and mode is not SwingMode.NONE
+def _has_coupling(controller: str, mode: SwingMode) -> bool:
+    """Rows of this controller and mode get the experiment's k_coup grid (variants carry their own)."""
+    return controller not in VARIANTS and mode is not SwingMode.NONE
 
 
 def _keys(table: dict, path: str, allowed: set[str]):
@@ -236,17 +237,19 @@ def _controller(x, path):
     if not isinstance(x, str):
         raise SpecError(f"{path}: must be a string like 'pd' or 'mcg/coop', got {x!r}")
     name, _, mode = x.partition("/")
-    choices = "pd, mcg/none, mcg/arm, mcg/uav, mcg/coop, tuned/<mode>"
+    choices = ", ".join(n if law_of(n).modes == ("none",) else f"{n}/<mode>" for n in controller_names())
     try:
-        c = ControllerName(name)
+        law = law_of(name)
         m = SwingMode(mode or "none")
     except ValueError:
         raise SpecError(f"{path}: unknown controller {x!r}; choose from {choices}") from None
-    if c is ControllerName.PD and m is not SwingMode.NONE:
-        raise SpecError(f"{path}: controller 'pd' has no swing mode, got {x!r}")
-    if c is not ControllerName.PD and not mode:
+    if law.modes == ("none",) and m is not SwingMode.NONE:
+        raise SpecError(f"{path}: controller {name!r} has no swing mode, got {x!r}")
+    if law.modes != ("none",) and not mode:
         raise SpecError(f"{path}: say the swing mode of {name!r} ({choices})")
-    return c, m
+    if m.value not in law.modes:
+        raise SpecError(f"{path}: {name!r} has no swing mode {m.value!r}; choose from {', '.join(law.modes)}")
+    return name, m
 
 
 def _seeds(x, path) -> tuple[int, ...]:
@@ -512,7 +515,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
                      tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models)
     if spec.has_tuned and tune is None and gains_path is None:
-        e = next(e for e in experiments if any(c is ControllerName.TUNED for c, _ in e.controllers))
+        e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
                         f"(a gains TOML from quadarm tune)")
     n = n_rows(spec)
@@ -540,7 +543,7 @@ TUNED_K = -1.0  # placeholder k_coup of ``tuned`` rows until the tuned gains are
 
 def _rows_of(e: Experiment):
     for c, m in e.controllers:
-        ks = e.k_coup if _has_coupling(c, m) else (TUNED_K, ) if c is ControllerName.TUNED else (0.0,)
+        ks = e.k_coup if _has_coupling(c, m) else (TUNED_K, ) if c in VARIANTS else (0.0,)
         for (mp, lp, v), k, s in itertools.product(e.points, ks, e.seeds):
             yield c, m, mp, lp, v, k, s
 
@@ -568,8 +571,8 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
             t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
             if e.horizon_s is not None:
                 t1 = min(t1, e.horizon_s)
-            est = e.estimator if c.law is ControllerName.MCG else "none"
-            rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c.value, "mode": m.value,
+            est = e.estimator if law_of(c).estimator else "none"
+            rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c, "mode": m.value,
                          "k_coup": k, "m_p": mp, "l_p": lp, "speed": float(sp.speed), "accel": float(sp.accel),
                          "seed": s, "model": e.model, "estimator": est, "window_start_s": t0, "horizon_s": t1,
                          "n_steps": n_steps_for(t1, dt)})

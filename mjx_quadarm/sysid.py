@@ -48,26 +48,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import dynamics as dyn
-from .params import VehicleParams
+from .params import VehicleParams, from_vector, scale_vehicle, to_vector  # noqa: F401 (re-exported)
 
 PARAMS = ("m0", "m1", "m2", "mp") + tuple(f"I{b}_{a}{a}" for b in range(3) for a in "xyz")
 DOF_NAMES = ("x0", "y0", "z0", "phi", "theta", "psi", "alpha1", "alpha2", "theta_x", "theta_y")
-
-
-def to_vector(v: VehicleParams):
-    """``xi`` (13,) of a vehicle."""
-    return jnp.concatenate([jnp.stack([jnp.asarray(v.m0), jnp.asarray(v.m1), jnp.asarray(v.m2), jnp.asarray(v.mp)]),
-                            jnp.asarray(v.I0), jnp.asarray(v.I1), jnp.asarray(v.I2)])
-
-
-def from_vector(template: VehicleParams, xi) -> VehicleParams:
-    """``template`` with its masses and inertias from ``xi`` (geometry and g kept)."""
-    return template._replace(m0=xi[0], m1=xi[1], m2=xi[2], mp=xi[3], I0=xi[4:7], I1=xi[7:10], I2=xi[10:13])
-
-
-def scale_vehicle(nominal: VehicleParams, factors) -> VehicleParams:
-    """``nominal`` with every entry of ``xi`` multiplied by ``factors`` (13,) (identified / nominal)."""
-    return from_vector(nominal, to_vector(nominal) * jnp.asarray(factors, jnp.asarray(nominal.mp).dtype))
 
 
 def residual(v: VehicleParams, q, qd, qdd, u):
@@ -361,7 +345,7 @@ def _flights(spec: SysidSpec):
         pert, ex = f32(spec.perturbation), f32(spec.excitation)
 
         def one(seed):
-            truth = mcarlo.perturb(mcarlo.row_keys(spec.base_seed, seed).perturb, nominal.vehicle, pert)
+            truth = mcarlo.vehicle_for(spec.base_seed, seed, nominal.vehicle, pert, mcarlo.Gust()).true
             rec = flight(PlantParams(truth, nominal.actuator), nominal.vehicle, ex)
             return rec.q, rec.qd, rec.u_applied, to_vector(truth), truth.lp
 

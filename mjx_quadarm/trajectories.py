@@ -15,14 +15,16 @@ is continuous), as the paper's do.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .params import G_WORLD
+from .registry import Registry
 
 T_TRANSITION = 3.0
 T_PREFIX = 4.0
@@ -79,9 +81,7 @@ def square_perimeter() -> float:
 
 def default_speed(scenario: Scenario | str) -> float:
     """Speed used when a run gives none: 1.5 m/s (figure8), one loop in 30 s (square), 3 m/s (accel_brake)."""
-    scenario = Scenario(scenario)
-    return {Scenario.STEP: 0.0, Scenario.FIGURE8: 1.5, Scenario.SQUARE: square_perimeter() / SQUARE_LOOP_TIME,
-            Scenario.ACCEL_BRAKE: 3.0}[scenario]
+    return SCENARIOS.get(scenario).default_speed
 
 
 def make_params(scenario: Scenario | str, speed: float | None = None, accel: float | None = None) -> ScenarioParams:
@@ -185,9 +185,7 @@ def _const(x, dtype):
 
 
 def start_point(scenario: Scenario | str):
-    scenario = Scenario(scenario)
-    return {Scenario.STEP: STEP_FROM, Scenario.FIGURE8: FIG8_START, Scenario.SQUARE: (0.0, 0.0, SQUARE_Z),
-            Scenario.ACCEL_BRAKE: ACCEL_START}[scenario]
+    return SCENARIOS.get(scenario).start
 
 
 def accel_times(sp: ScenarioParams):
@@ -196,52 +194,134 @@ def accel_times(sp: ScenarioParams):
     return T_PREFIX + t_acc, T_PREFIX + t_acc + ACCEL_CRUISE, T_PREFIX + 2 * t_acc + ACCEL_CRUISE
 
 
+def _prefix(p_start, t):
+    """The 3-s cubic from ``P_INITIAL`` to the scenario's start point, then hover."""
+    dt = t.dtype
+    return _cubic(_const(P_INITIAL, dt), _const(p_start, dt), t, T_TRANSITION)
+
+
+def _after_prefix(p_start, t, p1, v1, a1):
+    p0, v0, a0 = _prefix(p_start, t)
+    after = t - T_PREFIX >= 0
+    return Reference(jnp.where(after, p1, p0), jnp.where(after, v1, v0), jnp.where(after, a1, a0),
+                     jnp.zeros((), t.dtype))
+
+
+def _reference_step(sp: ScenarioParams, t) -> Reference:
+    p0, v0, a0 = _prefix(STEP_FROM, t)
+    p = jnp.where(t >= STEP_TIME, _const(STEP_TO, t.dtype), p0)
+    return Reference(p, v0, a0, jnp.zeros((), t.dtype))
+
+
+def _reference_figure8(sp: ScenarioParams, t) -> Reference:
+    pp, dp, ddp = _fig8_at_arclength(sp.speed * jnp.maximum(t - T_PREFIX, 0.0))
+    return _after_prefix(FIG8_START, t, pp, dp * sp.speed, ddp * sp.speed**2)
+
+
+def _reference_square(sp: ScenarioParams, t) -> Reference:
+    pp, dp, ddp = _square_at_arclength(sp.speed * jnp.maximum(t - T_PREFIX, 0.0))
+    return _after_prefix((0.0, 0.0, SQUARE_Z), t, pp, dp * sp.speed, ddp * sp.speed**2)
+
+
+def _reference_accel_brake(sp: ScenarioParams, t) -> Reference:
+    dt = t.dtype
+    tau = t - T_PREFIX
+    t1, t2, t3 = accel_times(sp)
+    acc, v_max = sp.accel, sp.speed
+    x_acc = 0.5 * acc * (t1 - T_PREFIX) ** 2
+    ex = _const((1.0, 0.0, 0.0), dt)
+    x = jnp.where(t < t1, 0.5 * acc * tau**2,
+                  jnp.where(t < t2, x_acc + v_max * (t - t1),
+                            jnp.where(t < t3, x_acc + v_max * ACCEL_CRUISE + v_max * (t - t2) - 0.5 * acc * (t - t2) ** 2,
+                                      2 * x_acc + v_max * ACCEL_CRUISE)))
+    vx = jnp.where(t < t1, acc * tau, jnp.where(t < t2, v_max, jnp.where(t < t3, v_max - acc * (t - t2), 0.0)))
+    ax = jnp.where(t < t1, acc, jnp.where(t < t2, 0.0, jnp.where(t < t3, -acc, 0.0)))
+    return _after_prefix(ACCEL_START, t, _const(ACCEL_START, dt) + x * ex, vx * ex, ax * ex)
+
+
+def _window_step(sp):
+    return STEP_TIME, STEP_TIME + STEP_WINDOW
+
+
+def _window_figure8(sp):
+    return T_PREFIX, T_PREFIX + FIG8_LENGTH / sp.speed
+
+
+def _window_square(sp):
+    return T_PREFIX, T_PREFIX + square_perimeter() / sp.speed
+
+
+def _window_accel_brake(sp):
+    t3 = accel_times(sp)[2]
+    return t3, t3 + ACCEL_WINDOW
+
+
+# ---------------------------------------------------------------------------- the registry
+SETTLE_NONE, SETTLE_POSITION, SETTLE_SWING = 0, 1, 2  # which settling time a scenario reports (metrics)
+
+
+@dataclass(frozen=True)
+class ScenarioDef:
+    """A scenario the loop can fly; registered in ``SCENARIOS`` under its name.
+
+    reference: ``(sp, t) -> Reference`` (pure JAX, one vehicle; differentiable in ``t`` twice for
+    the attitude feed-forward); window: ``sp -> (t0, t1)`` [s], the evaluation window (floats or
+    arrays); default_speed [m/s]: a run's speed when none is given; start: the point the 3-s
+    transition goes to; settle: ``SETTLE_POSITION`` (step metrics: settling, overshoot, steady-state
+    error), ``SETTLE_SWING`` (swing settling after the window start) or ``SETTLE_NONE``.
+    """
+
+    name: str
+    reference: Callable
+    window: Callable
+    default_speed: float
+    start: tuple
+    settle: int = SETTLE_NONE
+
+
+SCENARIOS: Registry[ScenarioDef] = Registry("scenario")
+SCENARIOS.register("step", ScenarioDef("step", _reference_step, _window_step, 0.0, STEP_FROM, SETTLE_POSITION))
+SCENARIOS.register("figure8", ScenarioDef("figure8", _reference_figure8, _window_figure8, 1.5, FIG8_START))
+SCENARIOS.register("square", ScenarioDef("square", _reference_square, _window_square,
+                                         square_perimeter() / SQUARE_LOOP_TIME, (0.0, 0.0, SQUARE_Z)))
+SCENARIOS.register("accel_brake", ScenarioDef("accel_brake", _reference_accel_brake, _window_accel_brake, 3.0,
+                                              ACCEL_START, SETTLE_SWING))
+
+
 def reference(scenario: Scenario | str, sp: ScenarioParams, t) -> Reference:
     """Desired UAV position, velocity, acceleration and yaw (0) at time ``t`` [s]."""
-    scenario = Scenario(scenario)
+    return SCENARIOS.get(scenario).reference(sp, jnp.asarray(t))
+
+
+def _select(index, outs):
+    """The ``index``-th of structurally equal pytrees ``outs``, leaf by leaf (``lax.select_n``).
+
+    Every scenario is evaluated and one is kept. Under ``vmap`` this is what ``lax.switch``
+    becomes too, but its batched form measured 14x slower for the four references on the CPU
+    (3.35 ms against 0.24 ms a step at batch 128), so the select is written out."""
+    index = jnp.clip(jnp.asarray(index, jnp.int32), 0, len(outs) - 1)
+    return jax.tree_util.tree_map(lambda *xs: jax.lax.select_n(index, *xs), *outs)
+
+
+def reference_at(index, sp: ScenarioParams, t) -> Reference:
+    """``reference`` of the scenario with registry index ``index`` (int32 batch data)."""
     t = jnp.asarray(t)
-    dt = t.dtype
-    p_a = _const(P_INITIAL, dt)
-    p_s = _const(start_point(scenario), dt)
-    p0, v0, a0 = _cubic(p_a, p_s, t, T_TRANSITION)
-    yaw = jnp.zeros((), dt)
-    if scenario is Scenario.STEP:
-        p = jnp.where(t >= STEP_TIME, _const(STEP_TO, dt), p0)
-        return Reference(p, v0, a0, yaw)
-    tau = t - T_PREFIX
-    after = tau >= 0
-    if scenario is Scenario.FIGURE8:
-        pp, dp, ddp = _fig8_at_arclength(sp.speed * jnp.maximum(tau, 0.0))
-        p1, v1, a1 = pp, dp * sp.speed, ddp * sp.speed**2
-    elif scenario is Scenario.SQUARE:
-        pp, dp, ddp = _square_at_arclength(sp.speed * jnp.maximum(tau, 0.0))
-        p1, v1, a1 = pp, dp * sp.speed, ddp * sp.speed**2
-    else:
-        t1, t2, t3 = accel_times(sp)
-        acc, v_max = sp.accel, sp.speed
-        x_acc = 0.5 * acc * (t1 - T_PREFIX) ** 2
-        ex = _const((1.0, 0.0, 0.0), dt)
-        x = jnp.where(t < t1, 0.5 * acc * tau**2,
-                      jnp.where(t < t2, x_acc + v_max * (t - t1),
-                                jnp.where(t < t3, x_acc + v_max * ACCEL_CRUISE + v_max * (t - t2) - 0.5 * acc * (t - t2) ** 2,
-                                          2 * x_acc + v_max * ACCEL_CRUISE)))
-        vx = jnp.where(t < t1, acc * tau, jnp.where(t < t2, v_max, jnp.where(t < t3, v_max - acc * (t - t2), 0.0)))
-        ax = jnp.where(t < t1, acc, jnp.where(t < t2, 0.0, jnp.where(t < t3, -acc, 0.0)))
-        p1, v1, a1 = p_s + x * ex, vx * ex, ax * ex
-    return Reference(jnp.where(after, p1, p0), jnp.where(after, v1, v0), jnp.where(after, a1, a0), yaw)
+    return _select(index, [d.reference(sp, t) for d in SCENARIOS.entries()])
 
 
 def window(scenario: Scenario | str, sp: ScenarioParams):
     """Evaluation window ``(t_start, t_end)`` [s] (SPEC section 6)."""
-    scenario = Scenario(scenario)
-    if scenario is Scenario.STEP:
-        return STEP_TIME, STEP_TIME + STEP_WINDOW
-    if scenario is Scenario.FIGURE8:
-        return T_PREFIX, T_PREFIX + FIG8_LENGTH / sp.speed
-    if scenario is Scenario.SQUARE:
-        return T_PREFIX, T_PREFIX + square_perimeter() / sp.speed
-    t3 = accel_times(sp)[2]
-    return t3, t3 + ACCEL_WINDOW
+    return SCENARIOS.get(scenario).window(sp)
+
+
+def window_at(index, sp: ScenarioParams, dtype=jnp.float32):
+    """``window`` of the scenario with registry index ``index`` (batch data), as two arrays."""
+    return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.window(sp)) for d in SCENARIOS.entries()])
+
+
+def settle_kind(index):
+    """The ``settle`` code of the scenario with registry index ``index`` (batch data)."""
+    return jnp.asarray([d.settle for d in SCENARIOS.entries()], jnp.int32)[index]
 
 
 def horizon(scenario: Scenario | str, sp: ScenarioParams) -> float:

@@ -135,7 +135,7 @@ def make_objective(spec: SweepSpec, dtype=None):
         for loss, (mp, lp, v, a, seed) in parts:
             def one(mp, lp, v, a, seed, loss=loss):
                 model = ref._replace(mp=mp, lp=lp)
-                truth = mcarlo.perturb(mcarlo.row_keys(ts.base_seed, seed).perturb, model, pert)
+                truth = mcarlo.vehicle_for(ts.base_seed, seed, model, pert, mcarlo.Gust()).true
                 return loss(raw, template, PlantParams(truth, act), model, traj.ScenarioParams(v, a))
 
             values, t = jax.vmap(one)(mp, lp, v, a, seed)
@@ -305,7 +305,7 @@ def heldout_loss(spec: SweepSpec, gains, max_batch: int | None = None):
 
         def one(gs, mp, lp, v, a, seed, loss=loss):
             model = ref._replace(mp=mp, lp=lp)
-            truth = mcarlo.perturb(mcarlo.row_keys(spec.base_seed, seed).perturb, model, pert)
+            truth = mcarlo.vehicle_for(spec.base_seed, seed, model, pert, mcarlo.Gust()).true
             return loss(gs, PlantParams(truth, act), model, traj.ScenarioParams(v, a))
 
         fn = jax.jit(jax.vmap(one))

@@ -29,8 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controllers import MCGGains
+from .controllers import LAWS, MCGGains, mode_index
+from .loop import Loop, Row, default_extras
 from .params import VehicleParams
+from .trajectories import SCENARIOS
 
 SEPARATION = 10.0  # omega_att / omega_pos, Assumption 2
 MARGIN = 1e-3  # relative room kept inside a bound by ``project``
@@ -161,49 +163,50 @@ def make_gain_loss(plant, mode: str, scenario: str, window_steps: int, n_windows
                    weights: LossWeights = LossWeights(), checkpoint: bool = True, start_steps: int = 0):
     """``loss(gains, plant_params, model, sp) -> (loss, term means)`` for one vehicle and its mcg gains.
 
-    The mcg law with swing ``mode`` flies the scenario from its start: ``start_steps`` steps
-    forward with no gradient and no loss (the take-off the tuning should not be about), then
-    ``n_windows`` windows of ``window_steps`` steps. The state is carried from window to window
-    with its gradient stopped (truncated backpropagation), and each step is rematerialized in the
-    backward pass (``jax.checkpoint``), so memory grows with ``window_steps``, not with the
-    horizon. With ``n_windows > 1`` the gradient is therefore the truncated one (each window's
-    dependence on the gains through its initial state is dropped), not the derivative of the
-    full loss. The loss is ``weights . (means of the four terms over the windows' steps)``.
+    The mcg law with swing ``mode`` flies the scenario on the sweep's own closed loop
+    (``loop.Loop``) from its start: ``start_steps`` steps forward with no gradient and no loss
+    (the take-off the tuning should not be about), then ``n_windows`` windows of ``window_steps``
+    steps. The state is carried from window to window with its gradient stopped (truncated
+    backpropagation), and each step is rematerialized in the backward pass (``jax.checkpoint``), so
+    memory grows with ``window_steps``, not with the horizon. With ``n_windows > 1`` the gradient is
+    therefore the truncated one (each window's dependence on the gains through its initial state
+    is dropped), not the derivative of the full loss. The loss is ``weights . (means of the four
+    terms over the windows' steps)``.
     """
-    from . import trajectories as traj
-    from .controllers import make_controller
-    from .rollout import attitude_feedforward, initial_q
-
-    scenario = traj.Scenario(scenario)
-    control = make_controller("mcg", mode)
+    loop = Loop(plant)
+    law_i, mode_i, scen_i = LAWS.index("mcg"), mode_index(mode), SCENARIOS.index(scenario)
+    n_total = start_steps + n_windows * window_steps
     w = jnp.asarray(weights, dtype=jnp.zeros(()).dtype)
 
     def loss(gains: MCGGains, plant_params, model: VehicleParams, sp):
-        act = plant_params.actuator
         dtype = jnp.zeros(()).dtype
+        extras = default_extras(dtype)
+        others = {law.name: jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), law.default_gains(0.0))
+                  for law in LAWS.entries() if law.name != "mcg"}
 
-        def step_with(g, state, k):
-            t = k.astype(dtype) * act.dt
-            q, qd = plant.measure(plant_params, state)
-            ref = traj.reference(scenario, sp, t)
-            u, _ = control(g, model, act, ref, attitude_feedforward(scenario, sp, model, t), q, qd)
-            return plant.step(plant_params, state, u), _loss_terms(q, u, ref.p, model)
+        def row_of(g):
+            return Row(jnp.int32(law_i), jnp.int32(mode_i), jnp.asarray(False), jnp.int32(scen_i), sp,
+                       {**others, "mcg": g}, jnp.int32(n_total))
 
-        def step(state, k):
-            return step_with(gains, state, k)
+        def step_with(g, carry, k):
+            carry, view = loop.step(plant_params, model, row_of(g), extras, carry, k)
+            return carry, _loss_terms(view.q, view.u, view.ref.p, model)
+
+        def step(carry, k):
+            return step_with(gains, carry, k)
 
         body = jax.checkpoint(step) if checkpoint else step
 
-        def window(state, i):
-            state = jax.lax.stop_gradient(state)
-            state, terms = jax.lax.scan(body, state, start_steps + i * window_steps + jnp.arange(window_steps))
-            return state, jnp.mean(terms, axis=0)
+        def window(carry, i):
+            carry = jax.lax.stop_gradient(carry)
+            carry, terms = jax.lax.scan(body, carry, start_steps + i * window_steps + jnp.arange(window_steps))
+            return carry, jnp.mean(terms, axis=0)
 
-        state = plant.init(plant_params, initial_q(dtype))
+        carry = loop.init(plant_params, row_of(gains), extras, dtype)
         if start_steps:
             frozen = jax.lax.stop_gradient(gains)  # no tangents through the pre-roll at all
-            state, _ = jax.lax.scan(lambda s, k: (step_with(frozen, s, k)[0], None), state, jnp.arange(start_steps))
-        _, per_window = jax.lax.scan(window, state, jnp.arange(n_windows))
+            carry, _ = jax.lax.scan(lambda c, k: (step_with(frozen, c, k)[0], None), carry, jnp.arange(start_steps))
+        _, per_window = jax.lax.scan(window, carry, jnp.arange(n_windows))
         means = jnp.mean(per_window, axis=0)
         return jnp.dot(w.astype(means.dtype), means), means
 

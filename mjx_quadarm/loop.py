@@ -1,0 +1,276 @@
+"""The closed loop, written once: measure -> reference -> controller -> plant, for one vehicle.
+
+Every sweep row, single run, tuning rollout and identification flight runs this loop. What
+varies between rows is data (a ``Row``: control law, swing mode, estimator on/off, scenario and
+its numbers, gains, active steps), so one traced program serves a whole sweep; only the plant
+and whether the Monte-Carlo model has sensor noise or a gust (fixed within a sweep) are chosen
+when a ``Loop`` is built, as crazyflow builds its step pipeline once.
+
+One step is a chain of named stages (in the manner of MJX's ``forward.py``):
+
+1. ``measure``: the true 10-DOF state from the plant; sensor noise on what the controller sees;
+2. ``estimate``: the payload-mass RLS (section 4.4) folds in the measurement; rows with the
+   estimator on give the controller's model its estimate (certainty equivalence);
+3. ``reference`` and ``feedforward``: the row's scenario (``trajectories.reference_at``), and the
+   attitude feed-forward for laws that use it (``Law.feedforward``);
+4. ``control``: the row's law (``controllers.LAWS``, ``lax.switch`` on ``Row.law``);
+5. ``observe``: the metrics accumulator (SPEC 7, always: it decides divergence);
+6. ``actuate``: an optional input offset (excitation torques), the gust, ``plant.step``;
+   the state freezes after the row's active steps or its divergence.
+
+``Loop.step`` returns the new carry and a ``View`` of the step; observers turn views into what a
+caller keeps (``record_sample`` for time series, ``tuning`` its loss terms, ``excitation`` its
+regression records), so every caller flies exactly the loop the sweep evaluates.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import estimation as est
+from . import metrics
+from . import montecarlo as mcarlo
+from . import trajectories as traj
+from .actuators import applied_input
+from .attitude import desired_rotation, feedforward_rates
+from .controllers import LAWS, AttitudeFF, ControlInfo, gains_by_law, law_of, mode_index
+from .measurement import cable_length, payload_position
+from .params import PlantParams, VehicleParams
+from .plant import Plant, PlantState
+
+
+class Row(NamedTuple):
+    """What one rollout flies, every field a batchable leaf (SPEC 5-6).
+
+    law: int32 index of ``controllers.LAWS``; mode: int32 index of ``controllers.SWING_MODES``;
+    rls: bool, the payload-mass estimator feeds the model; scenario: int32 index of
+    ``trajectories.SCENARIOS``; sp: its ``ScenarioParams`` (speed [m/s], accel [m/s^2]);
+    gains: every registered law's gains (``controllers.gains_by_law``); n_active: int32, steps that
+    count (later steps freeze state and metrics, so rows of any length share one program).
+    """
+
+    law: jnp.ndarray
+    mode: jnp.ndarray
+    rls: jnp.ndarray
+    scenario: jnp.ndarray
+    sp: traj.ScenarioParams
+    gains: dict
+    n_active: jnp.ndarray
+
+
+def make_row(controller: str, mode: str, scenario: str, sp: traj.ScenarioParams, n_active: int,
+             k_coup: float = 0.0, gains=None, rls: bool = False, dtype=np.float32) -> Row:
+    """A ``Row`` of NumPy leaves (``gains``: the controller's own gains, default its law's at ``k_coup``)."""
+    law = law_of(controller)
+    g = gains_by_law(controller, k_coup, gains)
+    g = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), g)
+    return Row(np.int32(LAWS.index(law.name)), np.int32(mode_index(mode)), np.bool_(rls),
+               np.int32(traj.SCENARIOS.index(scenario)),
+               traj.ScenarioParams(np.asarray(sp.speed, dtype), np.asarray(sp.accel, dtype)), g,
+               np.int32(n_active))
+
+
+class Extras(NamedTuple):
+    """Per-rollout Monte-Carlo inputs beyond the physics, each a batchable leaf.
+
+    noise_key, noise: sensor-noise key and standard deviations (``montecarlo.SensorNoise``);
+    gust, gust_draw: the gust's shape and this rollout's start time and heading;
+    rls: the payload-mass estimator's settings.
+    """
+
+    noise_key: jnp.ndarray
+    noise: mcarlo.SensorNoise
+    gust: mcarlo.Gust
+    gust_draw: mcarlo.GustDraw
+    rls: est.RLSParams = est.RLSParams()
+
+
+def default_extras(dtype=jnp.float32) -> Extras:
+    """No noise, no gust, the paper's RLS settings."""
+    z = jnp.zeros((), dtype)
+    return Extras(jax.random.PRNGKey(0), mcarlo.SensorNoise(*([z] * len(mcarlo.SensorNoise._fields))),
+                  mcarlo.Gust(z, z + 1, z, z), mcarlo.GustDraw(z, z), est.cast(est.RLSParams(), dtype))
+
+
+class Carry(NamedTuple):
+    """The loop's state between steps."""
+
+    plant: PlantState
+    estimator: est.RLSState
+    metrics: metrics.MetricsCarry
+
+
+class View(NamedTuple):
+    """One step as observers see it (world frame, SI units), before the plant advances."""
+
+    k: jnp.ndarray
+    t: jnp.ndarray
+    q: jnp.ndarray  # true 10-DOF state
+    qd: jnp.ndarray
+    ref: traj.Reference
+    u: jnp.ndarray  # controller command (before any input offset)
+    info: ControlInfo
+    cable_length: jnp.ndarray
+    state: PlantState  # plant state at the step's start
+    new_state: PlantState  # after the step (frozen rows: unchanged)
+    mp_model: jnp.ndarray  # the payload mass in the controller's model [kg]
+
+
+def n_steps_for(horizon_s: float, dt: float) -> int:
+    return int(math.ceil(round(horizon_s / dt, 6)))
+
+
+def initial_q(dtype=jnp.float32):
+    """Every scenario starts hovering at ``[0, 0.5, 0.98]`` with arm and cable vertical."""
+    return jnp.zeros(10, dtype).at[0:3].set(jnp.asarray(traj.P_INITIAL, dtype))
+
+
+def attitude_feedforward(reference: Callable, model: VehicleParams, t) -> AttitudeFF:
+    """Desired body rate and its derivative of the attitude the reference acceleration demands."""
+    g_vec = model.g * jnp.array([0.0, 0.0, 1.0], jnp.asarray(t).dtype)
+
+    def R_d_of_t(tt):
+        r = reference(tt)
+        return desired_rotation(r.a + g_vec, r.yaw)
+
+    return AttitudeFF(*feedforward_rates(R_d_of_t, t))
+
+
+class Loop:
+    """The closed loop of one vehicle on ``plant`` (see the module docstring).
+
+    noise, gusts: compile in sensor noise and the gust of ``Extras``. reference: replaces the
+    row's scenario by ``reference(t) -> Reference`` (excitation flights); input_offset:
+    ``t -> (6,)`` added to the command before the mixer (excitation torques).
+    """
+
+    def __init__(self, plant: Plant, noise: bool = False, gusts: bool = False,
+                 reference: Callable | None = None, input_offset: Callable | None = None):
+        self.plant, self.noise, self.gusts = plant, bool(noise), bool(gusts)
+        self.reference_override, self.input_offset = reference, input_offset
+
+    # ------------------------------------------------------------------ stages
+    def reference(self, row: Row, t):
+        if self.reference_override is not None:
+            return self.reference_override(t)
+        return traj.reference_at(row.scenario, row.sp, t)
+
+    def feedforward(self, row: Row, model: VehicleParams, t) -> AttitudeFF:
+        """Evaluated for every row and zeroed where the row's law takes none (a batched ``lax.cond``
+        measured 5x slower than this on the CPU: 5.1 against 1.0 ms a step at batch 128)."""
+        zero = AttitudeFF(jnp.zeros(3, t.dtype), jnp.zeros(3, t.dtype))
+        if self.reference_override is not None or not any(law.feedforward for law in LAWS.entries()):
+            return zero
+        needs = jnp.asarray([law.feedforward for law in LAWS.entries()])[row.law]
+        ff = attitude_feedforward(lambda tt: self.reference(row, tt), model, t)
+        return AttitudeFF(jnp.where(needs, ff.w_d, 0.0), jnp.where(needs, ff.w_d_dot, 0.0))
+
+    @staticmethod
+    def control(row: Row, model: VehicleParams, act, ref, ff, q, qd):
+        branches = [lambda ops, law=law: law.control(ops[0][law.name], *ops[1:]) for law in LAWS.entries()]
+        return jax.lax.switch(row.law, branches, (row.gains, model, act, ref, ff, q, qd, row.mode))
+
+    # ------------------------------------------------------------------ init and step
+    def init(self, pp: PlantParams, row: Row, extras: Extras, dtype=None) -> Carry:
+        dtype = jnp.zeros(()).dtype if dtype is None else dtype
+        state = self.plant.init(pp, initial_q(dtype))
+        q0, qd0 = self.plant.measure(pp, state)
+        return Carry(state, est.init(extras.rls, q0, qd0), metrics.init(dtype))
+
+    def step(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras, carry: Carry, k):
+        """One control and physics period ``k -> k + 1``: ``(carry, View)``."""
+        plant, act = self.plant, pp.actuator
+        state, e, mc = carry
+        dtype = state.omega_rotor.dtype
+        t = k.astype(dtype) * act.dt
+        active = k < row.n_active
+        # measure
+        q, qd = plant.measure(pp, state)
+        q_meas, qd_meas = q, qd
+        if self.noise:
+            n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
+            q_meas, qd_meas = q + n[:10], qd + n[10:]
+        # estimate
+        e = est.update(extras.rls, e, model, q_meas, qd_meas, act.dt)
+        ctrl_model = model._replace(mp=jnp.where(row.rls, e.m_hat, model.mp))
+        # reference, feed-forward, control
+        ref = self.reference(row, t)
+        u, info = self.control(row, ctrl_model, act, ref, self.feedforward(row, ctrl_model, t), q_meas, qd_meas)
+        # observe
+        length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
+        window = traj.window_at(row.scenario, row.sp, dtype)
+        mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
+                                pp.vehicle.lp)
+        mc_est = metrics.update_estimate(mc_new, t, e.m_hat, pp.vehicle.mp)
+        mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
+        mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
+        # actuate
+        u_plant = u if self.input_offset is None else u + self.input_offset(t)
+        f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if self.gusts else None
+        new_state = plant.step(pp, state, u_plant, f_ext)
+        e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
+        freeze = mc.diverged | ~active
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b), state, new_state)
+        view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)
+        return Carry(new_state, e, mc), view
+
+    # ------------------------------------------------------------------ whole rollouts
+    def run(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras | None, n_steps: int,
+            observe: Callable | None = None, every: int = 1, k0: int = 0, carry: Carry | None = None,
+            unroll: int = 1):
+        """``n_steps`` steps from ``carry`` (default: the start) at step ``k0``: ``(carry, outputs)``.
+
+        ``observe(view) -> pytree`` is kept every ``every`` steps (stacked along axis 0), or
+        nothing when ``observe`` is None.
+        """
+        extras = default_extras() if extras is None else extras
+        carry = self.init(pp, row, extras) if carry is None else carry
+        if observe is None:
+            carry, _ = jax.lax.scan(lambda c, k: (self.step(pp, model, row, extras, c, k)[0], None), carry,
+                                    k0 + jnp.arange(n_steps), unroll=unroll)
+            return carry, None
+        if n_steps % every:
+            raise ValueError(f"every={every} must divide n_steps={n_steps}")
+
+        def step(c, k):
+            c, view = self.step(pp, model, row, extras, c, k)
+            return c, observe(view)
+
+        def chunk(c, kk):
+            c, out = jax.lax.scan(step, c, kk + jnp.arange(every))
+            return c, jax.tree_util.tree_map(lambda x: x[0], out)
+
+        if every == 1:
+            return jax.lax.scan(step, carry, k0 + jnp.arange(n_steps), unroll=unroll)
+        return jax.lax.scan(chunk, carry, k0 + every * jnp.arange(n_steps // every))
+
+
+class Sample(NamedTuple):
+    """One recorded time-series sample (world frame, SI units)."""
+
+    t: jnp.ndarray
+    q: jnp.ndarray  # true 10-DOF state
+    qd: jnp.ndarray
+    p_ref: jnp.ndarray
+    p_payload: jnp.ndarray
+    u: jnp.ndarray  # controller command
+    tau_joint: jnp.ndarray  # applied (lagged) arm torques
+    omega_rotor: jnp.ndarray
+    cable_length: jnp.ndarray
+    shaping: jnp.ndarray
+    mp_hat: jnp.ndarray  # the controller model's payload mass [kg] (the estimate with the RLS)
+
+
+def sample_observer(plant: Plant, pp: PlantParams):
+    """The time-series observer of single runs: ``View -> Sample``."""
+
+    def observe(v: View) -> Sample:
+        return Sample(v.t, v.q, v.qd, v.ref.p, payload_position(plant.kind, pp.vehicle, v.state.data.qpos), v.u,
+                      v.state.tau_joint, v.state.omega_rotor, v.cable_length, v.info.shaping, v.mp_model)
+
+    return observe
