@@ -100,7 +100,7 @@ def make_flight(plant, n_steps: int):
                   for law in LAWS.entries() if law.name != "pd"}
         p_start = initial_q(dtype)[0:3]
         loop = Loop(plant, reference=lambda t: reference(ex, t, p_start), input_offset=lambda t: torques(ex, t))
-        row = Row(jnp.int32(law_i), jnp.int32(0), jnp.asarray(False), jnp.int32(0),
+        row = Row(law_i, 0, False, 0,
                   ScenarioParams(jnp.zeros((), dtype), jnp.zeros((), dtype)), {**others, "pd": gains},
                   jnp.int32(n_steps))
 

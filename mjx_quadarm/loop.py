@@ -54,7 +54,7 @@ class Row(NamedTuple):
     count (later steps freeze state and metrics, so rows of any length share one program).
     """
 
-    law: jnp.ndarray
+    law: jnp.ndarray  # (or a Python int: the structure is fixed when traced, one branch only)
     mode: jnp.ndarray
     rls: jnp.ndarray
     scenario: jnp.ndarray
@@ -121,6 +121,12 @@ class View(NamedTuple):
     mp_model: jnp.ndarray  # the payload mass in the controller's model [kg]
 
 
+def _concrete(x) -> bool:
+    """Whether a ``Row`` field is a Python or NumPy scalar (a structure fixed when traced) rather
+    than batch data: single runs, the tuner and sysid flights trace only their own branch."""
+    return isinstance(x, (bool, int, np.bool_, np.integer))
+
+
 def n_steps_for(horizon_s: float, dt: float) -> int:
     return int(math.ceil(round(horizon_s / dt, 6)))
 
@@ -166,12 +172,19 @@ class Loop:
         zero = AttitudeFF(jnp.zeros(3, t.dtype), jnp.zeros(3, t.dtype))
         if self.reference_override is not None or not any(law.feedforward for law in LAWS.entries()):
             return zero
+        if _concrete(row.law):  # one structure, known when traced: only what this law needs
+            if not LAWS.entries()[int(row.law)].feedforward:
+                return zero
+            return attitude_feedforward(lambda tt: self.reference(row, tt), model, t)
         needs = jnp.asarray([law.feedforward for law in LAWS.entries()])[row.law]
         ff = attitude_feedforward(lambda tt: self.reference(row, tt), model, t)
         return AttitudeFF(jnp.where(needs, ff.w_d, 0.0), jnp.where(needs, ff.w_d_dot, 0.0))
 
     @staticmethod
     def control(row: Row, model: VehicleParams, act, ref, ff, q, qd):
+        if _concrete(row.law):
+            law = LAWS.entries()[int(row.law)]
+            return law.control(row.gains[law.name], model, act, ref, ff, q, qd, row.mode)
         branches = [lambda ops, law=law: law.control(ops[0][law.name], *ops[1:]) for law in LAWS.entries()]
         return jax.lax.switch(row.law, branches, (row.gains, model, act, ref, ff, q, qd, row.mode))
 
@@ -195,9 +208,11 @@ class Loop:
         if self.noise:
             n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
             q_meas, qd_meas = q + n[:10], qd + n[10:]
-        # estimate
-        e = est.update(extras.rls, e, model, q_meas, qd_meas, act.dt)
-        ctrl_model = model._replace(mp=jnp.where(row.rls, e.m_hat, model.mp))
+        # estimate (skipped when the row is known, when traced, to fly without the estimator)
+        estimating = not (_concrete(row.rls) and not bool(row.rls))
+        if estimating:
+            e = est.update(extras.rls, e, model, q_meas, qd_meas, act.dt)
+        ctrl_model = model._replace(mp=jnp.where(row.rls, e.m_hat, model.mp)) if estimating else model
         # reference, feed-forward, control
         ref = self.reference(row, t)
         u, info = self.control(row, ctrl_model, act, ref, self.feedforward(row, ctrl_model, t), q_meas, qd_meas)
@@ -206,14 +221,16 @@ class Loop:
         window = traj.window_at(row.scenario, row.sp, dtype)
         mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
                                 pp.vehicle.lp)
-        mc_est = metrics.update_estimate(mc_new, t, e.m_hat, pp.vehicle.mp)
-        mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
+        if estimating:
+            mc_est = metrics.update_estimate(mc_new, t, e.m_hat, pp.vehicle.mp)
+            mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
         mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
         # actuate
         u_plant = u if self.input_offset is None else u + self.input_offset(t)
         f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if self.gusts else None
         new_state = plant.step(pp, state, u_plant, f_ext)
-        e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
+        if estimating:
+            e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
         freeze = mc.diverged | ~active
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b), state, new_state)
         view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)

@@ -82,7 +82,7 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
             extras = default_extras(n_steps)
         others = {lw.name: lw.default_gains(0.0) for lw in LAWS.entries() if lw.name != law.name}
         g = jax.tree_util.tree_map(jnp.asarray, {**others, law.name: gains})
-        row = Row(jnp.int32(law_i), jnp.int32(mode_i), jnp.asarray(estimator == "rls"), jnp.int32(scen_i), sp, g,
+        row = Row(law_i, mode_i, estimator == "rls", scen_i, sp, g,  # Python ints: this structure only
                   jnp.asarray(extras.n_active, jnp.int32))
         ex = Extras(extras.noise_key, extras.noise, extras.gust, extras.gust_draw, extras.rls)
         observe = None if record_every is None else sample_observer(plant, plant_params)

@@ -303,9 +303,16 @@ def _select(index, outs):
     return jax.tree_util.tree_map(lambda *xs: jax.lax.select_n(index, *xs), *outs)
 
 
+def _concrete(index) -> bool:
+    return isinstance(index, (int, np.integer))
+
+
 def reference_at(index, sp: ScenarioParams, t) -> Reference:
-    """``reference`` of the scenario with registry index ``index`` (int32 batch data)."""
+    """``reference`` of the scenario with registry index ``index`` (int32 batch data, or a Python
+    int: then only that scenario is traced)."""
     t = jnp.asarray(t)
+    if _concrete(index):
+        return SCENARIOS.entries()[int(index)].reference(sp, t)
     return _select(index, [d.reference(sp, t) for d in SCENARIOS.entries()])
 
 
@@ -316,11 +323,15 @@ def window(scenario: Scenario | str, sp: ScenarioParams):
 
 def window_at(index, sp: ScenarioParams, dtype=jnp.float32):
     """``window`` of the scenario with registry index ``index`` (batch data), as two arrays."""
+    if _concrete(index):
+        return tuple(jnp.asarray(x, dtype) for x in SCENARIOS.entries()[int(index)].window(sp))
     return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.window(sp)) for d in SCENARIOS.entries()])
 
 
 def settle_kind(index):
     """The ``settle`` code of the scenario with registry index ``index`` (batch data)."""
+    if _concrete(index):
+        return SCENARIOS.entries()[int(index)].settle
     return jnp.asarray([d.settle for d in SCENARIOS.entries()], jnp.int32)[index]
 
 

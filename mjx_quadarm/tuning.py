@@ -185,8 +185,7 @@ def make_gain_loss(plant, mode: str, scenario: str, window_steps: int, n_windows
                   for law in LAWS.entries() if law.name != "mcg"}
 
         def row_of(g):
-            return Row(jnp.int32(law_i), jnp.int32(mode_i), jnp.asarray(False), jnp.int32(scen_i), sp,
-                       {**others, "mcg": g}, jnp.int32(n_total))
+            return Row(law_i, mode_i, False, scen_i, sp, {**others, "mcg": g}, jnp.int32(n_total))
 
         def step_with(g, carry, k):
             carry, view = loop.step(plant_params, model, row_of(g), extras, carry, k)
