@@ -140,8 +140,10 @@ def compile_program(plant, spec: SweepSpec, sample, devices, batch: int, budget_
             prog = Program(plant, spec.noise_on, spec.gust_on)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
-            carry = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
-                                           prog.carry_shape(mc, args))
+            # empty leaves of MJX data (shape (batch, 0)) cannot be split: XLA keeps them replicated
+            carry = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated if 0 in x.shape else sharding),
+                prog.carry_shape(mc, args))
             k0 = jax.ShapeDtypeStruct((), np.int32)
             fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
             hit = _COMPILED[key] = (fn, prog)
