@@ -38,7 +38,7 @@ from . import montecarlo as mcarlo
 from . import trajectories as traj
 from .actuators import applied_input
 from .attitude import desired_rotation, feedforward_rates
-from .controllers import LAWS, AttitudeFF, ControlInfo, gains_by_law, law_of, mode_index
+from .controllers import LAWS, AttitudeFF, ControlInfo
 from .measurement import cable_length, payload_position
 from .params import PlantParams, VehicleParams
 from .plant import Plant, PlantState
@@ -61,18 +61,6 @@ class Row(NamedTuple):
     sp: traj.ScenarioParams
     gains: dict
     n_active: jnp.ndarray
-
-
-def make_row(controller: str, mode: str, scenario: str, sp: traj.ScenarioParams, n_active: int,
-             k_coup: float = 0.0, gains=None, rls: bool = False, dtype=np.float32) -> Row:
-    """A ``Row`` of NumPy leaves (``gains``: the controller's own gains, default its law's at ``k_coup``)."""
-    law = law_of(controller)
-    g = gains_by_law(controller, k_coup, gains)
-    g = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), g)
-    return Row(np.int32(LAWS.index(law.name)), np.int32(mode_index(mode)), np.bool_(rls),
-               np.int32(traj.SCENARIOS.index(scenario)),
-               traj.ScenarioParams(np.asarray(sp.speed, dtype), np.asarray(sp.accel, dtype)), g,
-               np.int32(n_active))
 
 
 class Extras(NamedTuple):
