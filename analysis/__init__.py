@@ -13,7 +13,7 @@ from pathlib import Path
 
 def load(out: str | Path):
     """``(rows, manifest)`` of a sweep folder; ``ValueError`` naming the folder if it holds no rows."""
-    from mjx_quadarm.engine import MANIFEST, load_rows
+    from mjx_quadarm.sweep.store import MANIFEST, load_rows
 
     out = Path(out)
     rows = load_rows(out)

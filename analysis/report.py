@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from . import load, plots
+from .summary import format_table, summary
 from .tables import Table, build_tables, improvement, write_tables
 
 
@@ -107,8 +108,6 @@ def claims(tables: dict[int, Table]) -> list[str]:
 
 def write_report(sweep_dir: str | Path) -> Path:
     """Tables (Markdown, CSV), figures (PNG) and ``REPORT.md`` under ``sweep_dir``."""
-    from mjx_quadarm.engine import format_table, summary
-
     d = Path(sweep_dir)
     rows, manifest = load(d)
     tables = build_tables(rows, manifest)

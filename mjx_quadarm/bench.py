@@ -2,7 +2,7 @@
 
 Three rates, measured in one run on one machine (SPEC section 10):
 
-- ``closed_loop``: the sweep engine's own batched program (``program.Program``, every row as
+- ``closed_loop``: the sweep engine's own batched program (``sweep.program.Program``, every row as
   data): plant, controller, Monte-Carlo perturbation and online metrics, ``vmap`` over the batch;
 - ``physics_mjx``: the same plant and batch (same batched model fields), ``mjx.step`` only,
   with constant hover thrust;
@@ -39,7 +39,7 @@ def cpu_model() -> str:
 
 
 def _bench_spec(plant: str):
-    from .spec import parse
+    from .sweep.spec import parse
 
     return parse(f'[sweep]\nname = "bench"\nplant = "{plant}"\n[[experiment]]\nname = "bench"\n'
                  f'scenario = "figure8"\ncontrollers = ["pd"]\n', "bench")
@@ -49,7 +49,7 @@ def _inputs(batch: int, controller: str, n_steps: int, mode: str = "none"):
     import pandas as pd
 
     from . import trajectories as traj
-    from .program import row_inputs
+    from .sweep.program import row_inputs
 
     i = np.arange(batch)
     sp = traj.make_params("figure8", 1.5)
@@ -73,10 +73,10 @@ def _time(fn, args, repeats: int):
 
 
 def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: int, n_steps: int, repeats: int):
-    """The sweep's own program (``program.Program``, every row as data), one call of ``n_steps`` steps."""
+    """The sweep's own program (``sweep.program.Program``, every row as data), one call of ``n_steps`` steps."""
     import jax
 
-    from .program import Program, monte_carlo
+    from .sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps)

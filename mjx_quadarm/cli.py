@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.summary import format_table, summary
+
 from .versions import MujocoPairError, check_mujoco_pair
 
 
@@ -60,8 +62,10 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from . import engine
-    from .spec import SpecError
+    from . import commands
+    from .errors import SpecError
+    from .sweep import engine
+    from .sweep.store import MANIFEST
 
     if args.coordinator or args.num_processes is not None or args.process_id is not None:
         engine.init_distributed(args.coordinator, args.num_processes, args.process_id)
@@ -69,7 +73,7 @@ def _cmd_sweep(args) -> int:
         engine.init_distributed()  # from QUADARM_* variables, if set
     engine.enable_compile_cache()
     try:
-        res = engine.sweep(args.spec, args.out, devices=args.devices, progress=not args.no_progress)
+        res = commands.sweep(args.spec, args.out, devices=args.devices, progress=not args.no_progress)
     except SpecError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
@@ -83,7 +87,7 @@ def _cmd_sweep(args) -> int:
         rate = f", {res.n_computed / res.sim_time_s:.3g} rollouts/s and {res.steps / res.sim_time_s:.3g} steps/s " \
                f"while simulating" if res.sim_time_s > 0 else ""
         print(f"computed {res.n_computed} rollouts in {res.wall_time_s:.1f} s{rate}")
-    print(engine.format_table(engine.summary(rows)))
+    print(format_table(summary(rows)))
     n_missing = res.n_rows - len(rows)
     print(f"\n{len(rows)} of {res.n_rows} rows under {args.out}/rows" + (f" ({n_missing} missing)" if n_missing else ""))
     if not rows.empty:
@@ -91,20 +95,20 @@ def _cmd_sweep(args) -> int:
 
         from analysis.tables import build_tables
 
-        manifest = json.loads((Path(args.out) / engine.MANIFEST).read_text())
+        manifest = json.loads((Path(args.out) / MANIFEST).read_text())
         for t in build_tables(rows, manifest):
             print("\n" + t.markdown())
     return 0
 
 
 def _cmd_tune(args) -> int:
-    from . import engine
-    from .spec import SpecError
-    from .tuner import tune_and_evaluate
+    from . import commands
+    from .errors import SpecError
+    from .sweep import engine
 
     engine.enable_compile_cache()
     try:
-        result, res, held, path = tune_and_evaluate(args.spec, args.out, progress=not args.no_progress,
+        result, res, held, path = commands.tune(args.spec, args.out, progress=not args.no_progress,
                                                     devices=args.devices)
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
@@ -119,30 +123,29 @@ def _cmd_tune(args) -> int:
           f"{info['device']}")
     from analysis.tuning import heldout_loss_table, heldout_metrics
 
-    print(engine.format_table(heldout_loss_table(held)))
+    print(format_table(heldout_loss_table(held)))
     metrics, _ = heldout_metrics(res.rows)
     print()
-    print(engine.format_table(metrics))
+    print(format_table(metrics))
     print(f"\nwrote {args.out}/tuning/gains.toml and {path}")
     return 0
 
 
 def _cmd_sysid(args) -> int:
-    from .spec import SpecError
-    from .sysid import run_sysid
+    from . import commands
+    from .errors import SpecError
 
     try:
-        params, summary, per_dof, base = run_sysid(args.spec, args.out,
+        params, summary_df, per_dof, base = commands.sysid(args.spec, args.out,
                                                    progress=lambda m: print(m, file=sys.stderr, flush=True))
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
     from analysis.sysid import base_table, correlation_table
-    from .engine import format_table
 
     print(format_table(base_table(base)))
     print()
-    print(format_table(correlation_table(summary, per_dof)))
-    print(f"\nalpha {summary['alpha'].mean():.3f}; wrote {args.out}/params.parquet, base_params.parquet, "
+    print(format_table(correlation_table(summary_df, per_dof)))
+    print(f"\nalpha {summary_df['alpha'].mean():.3f}; wrote {args.out}/params.parquet, base_params.parquet, "
           f"summary.parquet, SYSID.md")
     return 0
 
@@ -199,7 +202,8 @@ def _ints(text: str, field: str) -> tuple[int, ...]:
 
 
 def _cmd_bench(args) -> int:
-    from . import bench, engine
+    from . import bench
+    from .sweep.engine import enable_compile_cache
     from .controllers import check_mode, law_of
     from .mjcf import PlantKind
 
@@ -218,15 +222,15 @@ def _cmd_bench(args) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
-    engine.enable_compile_cache()
+    enable_compile_cache()
     df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
                      cpu_batches, args.cpu_steps, args.workers, args.out)
     per_batch, best = bench.ratios(df)
-    print(engine.format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
+    print(format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
     print()
-    print(engine.format_table(per_batch))
+    print(format_table(per_batch))
     print()
-    print(engine.format_table(best))
+    print(format_table(best))
     print(f"\n{df['device'].iloc[0]} | {df['cpu'].iloc[0]} ({df['n_cpu'].iloc[0]} cores) | wrote {args.out}")
     return 0
 

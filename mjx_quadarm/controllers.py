@@ -199,6 +199,46 @@ def regularized_pinv(B, rel_tol):
     return jnp.where(full_rank, p_smooth, p_svd)
 
 
+def input_pinv(q, rel_tol):
+    """``B_a^+`` of the actuated rows of ``B(q)`` (eqs. 36-37) in closed form, equal to
+    ``regularized_pinv(input_matrix(q)[0:8], rel_tol)`` (tested) at a fraction of its cost.
+
+    ``B_a = blockdiag(R0 e_z, T_b^T, I_2)`` and ``T_b = R_x(phi)^T N`` with
+    ``N = [[1, 0, -s], [0, 1, 0], [0, 0, c]]`` (``s, c = sin, cos theta``), so the singular
+    values of ``B_a`` are four ones and those of ``P = [[1, 0], [-s, c]]``:
+    ``sigma_1,2^2 = 1 +- |s|``. Each is kept where it exceeds ``rel_tol sigma_1`` as in eq. 37;
+    with ``sigma_2`` alone dropped (near theta = +-pi/2), ``P^+ = P^T (P P^T - sigma_2^2 I) /
+    (sigma_1^2 (sigma_1^2 - sigma_2^2))`` (= ``v_1 u_1^T / sigma_1``).
+    """
+    dt = q.dtype
+    phi, theta = q[3], q[4]
+    sp, cp, st, ct = jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta)
+    abs_s = jnp.abs(st)
+    s1_sq, s2_sq = 1.0 + abs_s, 1.0 - abs_s
+    cut = rel_tol * jnp.sqrt(s1_sq)  # rel_tol * sigma_max
+    keep_one = 1.0 > cut
+    keep_1, keep_2 = jnp.sqrt(s1_sq) > cut, jnp.sqrt(jnp.maximum(s2_sq, 0.0)) > cut
+    o, z = jnp.ones((), dt), jnp.zeros((), dt)
+    P = jnp.stack([jnp.stack([o, z]), jnp.stack([-st, ct])])
+    ct_safe = jnp.where(keep_2, ct, 1.0)
+    P_inv = jnp.stack([jnp.stack([o, z]), jnp.stack([st / ct_safe, 1.0 / ct_safe])])
+    PPt = P @ P.T
+    den = jnp.where(keep_2 | ~keep_1, 1.0, s1_sq * (s1_sq - s2_sq))
+    P_trunc = P.T @ (PPt - s2_sq * jnp.eye(2, dtype=dt)) / den
+    P_plus = jnp.where(keep_2, P_inv, jnp.where(keep_1, P_trunc, 0.0))
+    # (N^T)^+ in the coordinates (0, 1, 2): P^+ on (0, 2), the middle one unchanged.
+    one_kept = jnp.where(keep_one, o, z)
+    Nt_plus = jnp.stack([jnp.stack([P_plus[0, 0], z, P_plus[0, 1]]), jnp.stack([z, one_kept, z]),
+                         jnp.stack([P_plus[1, 0], z, P_plus[1, 1]])])
+    X = jnp.stack([jnp.stack([o, z, z]), jnp.stack([z, cp, sp]), jnp.stack([z, -sp, cp])])  # R_x(phi)^T
+    Tbt_plus = X @ Nt_plus  # (T_b^T)^+ = (N^T X^T)^+ = X (N^T)^+
+    e_thrust = kin.R_world_body(q[3:6])[:, 2] * one_kept
+    out = jnp.zeros((6, 8), dt)
+    out = out.at[0, 0:3].set(e_thrust)
+    out = out.at[1:4, 3:6].set(Tbt_plus)
+    return out.at[4:6, 6:8].set(one_kept * jnp.eye(2, dtype=dt))
+
+
 def wls_correction(M_ua, M_uu, e, columns, eps_rel):
     """``Delta = argmin |M_ua' d - e|^2_W + eps |d|^2`` with ``W = M_uu^-1`` (eqs. 30-31).
 
@@ -236,18 +276,17 @@ def _attitude_accel(gains: MCGGains, model: VehicleParams, R_d, ff: AttitudeFF, 
 
 
 def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd,
-            mode=0):
+            mode=0, terms: dyn.Terms | None = None):
     """The MCG law (eqs. 23-37) with swing ``mode`` an index of ``SWING_MODES``: a Python int (the
     branch is chosen when traced) or an int32 array (batch data: the correction is computed and
-    kept only where the mode is not ``none``; ``none`` rows get exactly the nominal command)."""
+    kept only where the mode is not ``none``; ``none`` rows get exactly the nominal command).
+    ``terms``: ``M, C q_dot, G`` of ``model`` at ``(q, q_dot)`` if the caller has them (the loop
+    shares one evaluation with the estimator), else evaluated here."""
     dt = q.dtype
     g_vec = model.g * jnp.asarray(E_Z, dt)
-    M = dyn.mass_matrix(model, q)
-    h = dyn.coriolis_vector(model, q, qd)
-    G = dyn.gravity_vector(model, q)
-    B_a = dyn.input_matrix(q)[0:8]
+    M, h, G = dyn.model_terms(model, q, qd) if terms is None else terms
     M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
-    B_pinv = regularized_pinv(B_a, gains.svd_tol)
+    B_pinv = input_pinv(q, gains.svd_tol)
     alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
 
     def accel_command(a_p, extra):
@@ -356,7 +395,8 @@ class Law:
     default_gains: ``k_coup -> gains`` (a pytree; Table 4's where the law is the paper's);
     modes: the swing modes it accepts; feedforward: whether it uses the attitude feed-forward
     ``AttitudeFF`` (the loop computes it only for rows that need it); estimator: whether its model
-    may take the RLS payload-mass estimate.
+    may take the RLS payload-mass estimate; model_terms: whether ``control`` takes a keyword
+    ``terms`` (``dynamics.Terms`` of its model at the measured state, shared with the estimator).
     """
 
     name: str
@@ -365,11 +405,13 @@ class Law:
     modes: tuple[str, ...] = ("none",)
     feedforward: bool = False
     estimator: bool = False
+    model_terms: bool = False
 
 
 LAWS: Registry[Law] = Registry("controller")
 LAWS.register("pd", Law("pd", pd_control, lambda k_coup=0.0: pd_gains()))
-LAWS.register("mcg", Law("mcg", mcg_law, mcg_gains, SWING_MODES, feedforward=True, estimator=True))
+LAWS.register("mcg", Law("mcg", mcg_law, mcg_gains, SWING_MODES, feedforward=True, estimator=True,
+                          model_terms=True))
 #: Controller variants: a name that runs a registered law with gains from a gains TOML.
 VARIANTS = {"tuned": "mcg"}
 

@@ -33,7 +33,11 @@ def _positions(v: VehicleParams, q):
 
 def mass_matrix(v: VehicleParams, q):
     """Generalized mass matrix ``M(q)`` (10 x 10) [SI, mixed kg and kg m^2] (eqs. 8, 10)."""
-    Jv = jax.jacfwd(lambda qq: _positions(v, qq))(q)  # (4, 3, 10)
+    return _mass_matrix(v, q, jax.jacfwd(lambda qq: _positions(v, qq))(q))
+
+
+def _mass_matrix(v: VehicleParams, q, Jv):
+    """``M(q)`` from the bodies' position Jacobians ``Jv`` (4, 3, 10)."""
     Jw0, Jw1, Jw2 = kin.angular_velocity_jacobians(q)
     f = kin.forward_kinematics(v, q)
     masses = jnp.stack([jnp.asarray(v.m0), jnp.asarray(v.m1), jnp.asarray(v.m2), jnp.asarray(v.mp)]).astype(q.dtype)
@@ -100,6 +104,47 @@ def coriolis_vector(v: VehicleParams, q, qd):
     momentum = lambda qq: jax.grad(_kinetic_energy_direct, argnums=2)(v, qq, qd)  # noqa: E731
     M_dot_qd = jax.jvp(momentum, (q,), (qd,))[1]
     return M_dot_qd - jax.grad(_kinetic_energy_direct, argnums=1)(v, q, qd)
+
+
+class Terms(NamedTuple):
+    """The model's terms at one state: ``M(q)`` (10 x 10), ``h = C(q, q_dot) q_dot`` (10,), ``G(q)`` (10,)
+    (eqs. 7-10; SI, mixed kg and kg m^2)."""
+
+    M: jnp.ndarray
+    h: jnp.ndarray
+    G: jnp.ndarray
+
+
+def model_terms(v: VehicleParams, q, qd) -> Terms:
+    """``M, C q_dot, G`` of the model ``v`` at ``(q, q_dot)``."""
+    return Terms(mass_matrix(v, q), coriolis_vector(v, q, qd), gravity_vector(v, q))
+
+
+def _payload_slope(v: VehicleParams, q, qd, J) -> Terms:
+    """``d Terms / d m_p`` from the payload's position Jacobian ``J`` (3, 10): the terms are affine in
+    the payload mass (a point mass, eq. 8), with slope ``M_p = J^T J``, ``h_p = J^T (J_dot q_dot)``,
+    ``G_p = g J^T e_z``; ``J_dot q_dot`` is the second derivative of the payload position along
+    ``q_dot``."""
+    pos = lambda qq: kin.forward_kinematics(v, qq).p_world_payload  # noqa: E731
+    accel_qd = jax.jvp(lambda qq: jax.jvp(pos, (qq,), (qd,))[1], (q,), (qd,))[1]
+    return Terms(J.T @ J, J.T @ accel_qd, v.g * J[2])
+
+
+def payload_terms(v: VehicleParams, q, qd) -> Terms:
+    """``d Terms / d m_p`` at ``(q, q_dot)`` (see ``_payload_slope``)."""
+    return _payload_slope(v, q, qd, jax.jacfwd(lambda qq: kin.forward_kinematics(v, qq).p_world_payload)(q))
+
+
+def model_and_payload_terms(v: VehicleParams, q, qd) -> tuple[Terms, Terms]:
+    """``(model_terms, payload_terms)`` sharing the bodies' position Jacobians (one ``jacfwd``)."""
+    Jv = jax.jacfwd(lambda qq: _positions(v, qq))(q)  # (4, 3, 10); the payload is body 3
+    terms = Terms(_mass_matrix(v, q, Jv), coriolis_vector(v, q, qd), gravity_vector(v, q))
+    return terms, _payload_slope(v, q, qd, Jv[3])
+
+
+def shift_mass(t: Terms, slope: Terms, dm) -> Terms:
+    """The terms with the payload mass changed by ``dm`` [kg] (exact: they are affine in ``m_p``)."""
+    return Terms(t.M + dm * slope.M, t.h + dm * slope.h, t.G + dm * slope.G)
 
 
 def input_matrix(q):

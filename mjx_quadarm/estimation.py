@@ -2,7 +2,9 @@
 
 The dynamic residual of the controller's model with mass ``m`` is linear in ``m``
 (eq. 43-44): ``eps(m) = M(q, m) q_ddot + h(q, q_dot, m) - B(q) u = Phi m - xi``, so
-``Phi = eps(1) - eps(0)`` and ``xi = -eps(0)`` exactly (two model evaluations, one ``vmap``).
+``Phi = eps(1) - eps(0)`` and ``xi = -eps(0)`` exactly. The closed loop evaluates the model once
+per step (``dynamics.model_terms`` and the payload's slope ``dynamics.payload_terms``) for the
+controller and hands the same terms to ``update``, which keeps them one step for the regression.
 Our readings where the paper is loose (docs/estimation.md):
 
 - ``q_ddot`` is the second-order central difference of the measured rates,
@@ -81,6 +83,8 @@ class RLSState(NamedTuple):
     f_xi: Biquad
     f_acc: Biquad
     k: jnp.ndarray  # samples seen (int32)
+    base_prev: dyn.Terms  # model terms at k-1 with m_p = 0
+    slope_prev: dyn.Terms  # their derivative in m_p at k-1
 
 
 def init(p: RLSParams, q, qd, u=None) -> RLSState:
@@ -88,8 +92,9 @@ def init(p: RLSParams, q, qd, u=None) -> RLSState:
     z = jnp.zeros(10, dtype)
     bq = Biquad(z, z)
     u = jnp.zeros(6, dtype) if u is None else u
+    zero_terms = dyn.Terms(jnp.zeros((10, 10), dtype), z, z)  # unused: the first two samples do not regress
     return RLSState(jnp.asarray(p.m_init, dtype), jnp.asarray(p.gamma0, dtype), q, qd, qd, u, bq, bq, bq,
-                    jnp.zeros((), jnp.int32))
+                    jnp.zeros((), jnp.int32), zero_terms, zero_terms)
 
 
 def regressor(model: VehicleParams, q, qd, qdd, u):
@@ -104,13 +109,17 @@ def regressor(model: VehicleParams, q, qd, qdd, u):
     return e[1] - e[0], -e[0]
 
 
-def update(p: RLSParams, s: RLSState, model: VehicleParams, q, qd, dt) -> RLSState:
-    """Fold in the measurement at step ``k`` (``q, q_dot``); ``s.u_prev`` must hold the input applied
-    over the step ``k-1 -> k`` (the caller sets it after each plant step: ``applied``)."""
+def update(p: RLSParams, s: RLSState, terms: dyn.Terms, slope: dyn.Terms, mp_model, q, qd, dt) -> RLSState:
+    """Fold in the measurement at step ``k`` (``q, q_dot``); ``terms`` and ``slope`` are the model's
+    ``dynamics.model_terms`` (payload mass ``mp_model``) and ``dynamics.payload_terms`` at it, kept for
+    the regression at ``k-1`` of the next step. ``s.u_prev`` must hold the input applied over the step
+    ``k-1 -> k`` (the caller sets it after each plant step: ``applied``)."""
     dtype = q.dtype
     coef = tuple(jnp.asarray(c, dtype) for c in butterworth2(p.cutoff_hz, dt))
     qdd = (qd - s.qd_prev2) / (2.0 * dt)  # central difference at k-1
-    phi, xi = regressor(model, s.q_prev, s.qd_prev, qdd, s.u_prev)
+    base, sl = s.base_prev, s.slope_prev
+    phi = sl.M @ qdd + sl.h + sl.G  # eps(1) - eps(0)
+    xi = -(base.M @ qdd + base.h + base.G - dyn.input_matrix(s.q_prev) @ s.u_prev)  # -eps(0)
     first = s.k < 2  # no central difference yet
     phi, xi, qdd = (jnp.where(first, 0.0, x) for x in (phi, xi, qdd))
     phi_f, f_phi = biquad_step(coef, s.f_phi, phi)
@@ -124,7 +133,7 @@ def update(p: RLSParams, s: RLSState, model: VehicleParams, q, qd, dt) -> RLSSta
     gamma_new = (s.gamma - jnp.dot(gain, phi_f) * s.gamma) / lam
     ok = excited & jnp.isfinite(m_new) & jnp.isfinite(gamma_new)
     return RLSState(jnp.where(ok, m_new, s.m_hat), jnp.where(ok, gamma_new, s.gamma), q, qd, s.qd_prev, s.u_prev,
-                    f_phi, f_xi, f_acc, s.k + 1)
+                    f_phi, f_xi, f_acc, s.k + 1, dyn.shift_mass(terms, slope, -mp_model), slope)
 
 
 def applied(s: RLSState, u_applied) -> RLSState:

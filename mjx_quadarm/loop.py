@@ -9,8 +9,10 @@ when a ``Loop`` is built, as crazyflow builds its step pipeline once.
 One step is a chain of named stages (in the manner of MJX's ``forward.py``):
 
 1. ``measure``: the true 10-DOF state from the plant; sensor noise on what the controller sees;
-2. ``estimate``: the payload-mass RLS (section 4.4) folds in the measurement; rows with the
-   estimator on give the controller's model its estimate (certainty equivalence);
+2. ``terms`` and ``estimate``: ``M, C q_dot, G`` of the controller's model once at the measured
+   state (with the payload's slope, since they are affine in ``m_p``), shared by the law and the
+   payload-mass RLS (section 4.4), which folds in the measurement; rows with the estimator on give
+   the controller's model its estimate (certainty equivalence);
 3. ``reference`` and ``feedforward``: the row's scenario (``trajectories.reference_at``), and the
    attitude feed-forward for laws that use it (``Law.feedforward``);
 4. ``control``: the row's law (``controllers.LAWS``, ``lax.switch`` on ``Row.law``);
@@ -32,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import dynamics as dyn
 from . import estimation as est
 from . import metrics
 from . import montecarlo as mcarlo
@@ -169,11 +172,23 @@ class Loop:
         return AttitudeFF(jnp.where(needs, ff.w_d, 0.0), jnp.where(needs, ff.w_d_dot, 0.0))
 
     @staticmethod
-    def control(row: Row, model: VehicleParams, act, ref, ff, q, qd):
+    def needs_terms(row: Row) -> bool:
+        """Whether the row's law (any law, for a batch of rows) takes the shared model terms."""
+        if _concrete(row.law):
+            return LAWS.entries()[int(row.law)].model_terms
+        return any(law.model_terms for law in LAWS.entries())
+
+    @staticmethod
+    def control(row: Row, model: VehicleParams, act, ref, ff, q, qd, terms: dyn.Terms | None = None):
+        def call(law, gains, *ops):
+            if law.model_terms and terms is not None:
+                return law.control(gains, *ops, terms=terms)
+            return law.control(gains, *ops)
+
         if _concrete(row.law):
             law = LAWS.entries()[int(row.law)]
-            return law.control(row.gains[law.name], model, act, ref, ff, q, qd, row.mode)
-        branches = [lambda ops, law=law: law.control(ops[0][law.name], *ops[1:]) for law in LAWS.entries()]
+            return call(law, row.gains[law.name], model, act, ref, ff, q, qd, row.mode)
+        branches = [lambda ops, law=law: call(law, ops[0][law.name], *ops[1:]) for law in LAWS.entries()]
         return jax.lax.switch(row.law, branches, (row.gains, model, act, ref, ff, q, qd, row.mode))
 
     # ------------------------------------------------------------------ init and step
@@ -196,14 +211,24 @@ class Loop:
         if self.noise:
             n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
             q_meas, qd_meas = q + n[:10], qd + n[10:]
-        # estimate (skipped when the row is known, when traced, to fly without the estimator)
+        # model terms: one evaluation at the measured state, shared by the estimator and the law
         estimating = not (_concrete(row.rls) and not bool(row.rls))
+        terms = None
         if estimating:
-            e = est.update(extras.rls, e, model, q_meas, qd_meas, act.dt)
-        ctrl_model = model._replace(mp=jnp.where(row.rls, e.m_hat, model.mp)) if estimating else model
+            terms, slope = dyn.model_and_payload_terms(model, q_meas, qd_meas)
+        elif self.needs_terms(row):
+            terms = dyn.model_terms(model, q_meas, qd_meas)
+        # estimate (skipped when the row is known, when traced, to fly without the estimator)
+        ctrl_model = model
+        if estimating:
+            e = est.update(extras.rls, e, terms, slope, model.mp, q_meas, qd_meas, act.dt)
+            mp_ctrl = jnp.where(row.rls, e.m_hat, model.mp)
+            ctrl_model = model._replace(mp=mp_ctrl)
+            terms = dyn.shift_mass(terms, slope, mp_ctrl - model.mp)  # exactly unchanged where rls is off
         # reference, feed-forward, control
         ref = self.reference(row, t)
-        u, info = self.control(row, ctrl_model, act, ref, self.feedforward(row, ctrl_model, t), q_meas, qd_meas)
+        u, info = self.control(row, ctrl_model, act, ref, self.feedforward(row, ctrl_model, t), q_meas, qd_meas,
+                               terms)
         # observe
         length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
         window = traj.window_at(row.scenario, row.sp, dtype)

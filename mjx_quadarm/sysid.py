@@ -261,7 +261,7 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
     """Parse and validate a sysid spec; ``SpecError`` naming the first bad field."""
     import tomllib
 
-    from . import spec as S
+    from .sweep import spec as S
     from .excitation import Excitation
     from .montecarlo import Perturbation, SensorNoise
 
@@ -317,7 +317,7 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
 
 
 def load_spec(path) -> SysidSpec:
-    from .spec import read_spec_text
+    from .sweep.spec import read_spec_text
 
     return parse_spec(read_spec_text(path), str(path))
 
@@ -439,7 +439,8 @@ def identify(spec: SysidSpec, progress=None):
 
 
 def run_sysid(spec, out, progress=print):
-    """Python API of ``quadarm sysid``: identify, write Parquet files and ``out/SYSID.md``; return the frames."""
+    """Identify and write the Parquet files and ``sysid.json`` (``commands.sysid``, the Python function
+    of ``quadarm sysid``, adds ``SYSID.md``); return ``(params, summary, per_dof, base, meta)``."""
     import json
     import time
     from pathlib import Path
@@ -464,10 +465,7 @@ def run_sysid(spec, out, progress=print):
     write_parquet_atomic(summary, out / "summary.parquet")
     write_parquet_atomic(per_dof, out / "correlation_per_dof.parquet")
     (out / "sysid.json").write_text(json.dumps(meta, indent=1))
-    from analysis.sysid import write_sysid_report
-
-    write_sysid_report(out, spec, params, summary, per_dof, meta, base)
-    return params, summary, per_dof, base
+    return params, summary, per_dof, base, meta
 
 
 class IdentifiedModels(NamedTuple):

@@ -109,11 +109,50 @@ _FIG8_TH, _FIG8_S = _fig8_arclength_table()
 FIG8_LENGTH = float(_FIG8_S[-1])
 
 
+_BUCKETS: dict = {}
+
+
+def _fig8_buckets(dtype):
+    """``(S, w, first)`` for an O(1) search of the arc-length table in ``dtype``: ``S`` the table
+    padded with two ``+inf``, bucket width ``w`` half its smallest step (so a bucket holds at most
+    one breakpoint), ``first[j]`` the last index with ``S <= j w`` (NumPy, once per dtype)."""
+    key = np.dtype(dtype).name
+    if key not in _BUCKETS:
+        S = _FIG8_S.astype(dtype)
+        w = float(np.diff(S.astype(np.float64)).min()) * 0.5
+        j = np.arange(int(np.ceil(float(S[-1]) / w)) + 2)
+        first = np.searchsorted(S.astype(np.float64), j * w, side="right") - 1
+        _BUCKETS[key] = (np.concatenate([S, np.full(2, np.inf, dtype)]), np.asarray(w, dtype),
+                         np.maximum(first, 0).astype(np.int32))
+    return _BUCKETS[key]
+
+
+def _interp_fig8(s):
+    """``jnp.interp(s, S, TH)`` on the arc-length table, bit for bit (tested), in O(1): the bucket of
+    ``s`` gives the breakpoint to within one either way, so two comparisons replace the binary
+    search (a 12-iteration loop, sequential kernels on a GPU)."""
+    S_pad, w, first = _fig8_buckets(s.dtype)
+    xp = jnp.asarray(S_pad[:-2])
+    fp = jnp.asarray(_FIG8_TH, dtype=s.dtype)
+    j = jnp.clip(jnp.floor(s / w).astype(jnp.int32), 0, first.shape[0] - 1)
+    base = jnp.maximum(jnp.asarray(first)[j] - 1, 0)
+    S_arr = jnp.asarray(S_pad)
+    below = base + (S_arr[base + 1] <= s).astype(jnp.int32) + (S_arr[base + 2] <= s).astype(jnp.int32)
+    i = jnp.clip(below + 1, 1, xp.shape[0] - 1)  # searchsorted(xp, s, side="right"), clipped as interp does
+    df = fp[i] - fp[i - 1]
+    dx = xp[i] - xp[i - 1]
+    delta = s - xp[i - 1]
+    dx0 = jnp.abs(dx) <= np.spacing(np.finfo(s.dtype).eps)
+    f = jnp.where(dx0, fp[i - 1], fp[i - 1] + (delta / jnp.where(dx0, 1, dx)) * df)
+    f = jnp.where(s < xp[0], fp[0], f)
+    return jnp.where(s > xp[-1], fp[-1], f)
+
+
 @jax.custom_jvp
 def _fig8_theta(s):
     """Curve parameter at arc length ``s`` in [0, L]: table look-up, with the exact derivative
     ``d theta / d s = 1 / |p'(theta)|`` (so nested jvps give exact jerk and snap)."""
-    return jnp.interp(s, jnp.asarray(_FIG8_S, dtype=s.dtype), jnp.asarray(_FIG8_TH, dtype=s.dtype))
+    return _interp_fig8(s)
 
 
 @_fig8_theta.defjvp

@@ -9,11 +9,11 @@ stability-preserving parameterization ``tuning.to_gains`` (every iterate satisfi
 (loss, gradient norm, loss terms and wall time per optimizer step), ``tune.json`` and
 ``loss_curve.png``. A second call with the same ``[tune]`` reuses them.
 
-``tune_and_evaluate`` is the whole subcommand: tune, then run the spec's experiments through
+``tune_and_evaluate`` (``commands.tune`` adds the report): tune, then run the spec's experiments through
 the sweep engine with the tuned gains as the controller variant ``tuned`` (held-out seeds and
 points: the sweep's Monte-Carlo keys come from ``sweep.base_seed``, the training's from
 ``tune.base_seed``), evaluate the tuning loss itself on the same held-out vehicles for Table 4's
-gains and the tuned ones (``heldout_loss``), and write ``OUT/TUNING.md``.
+gains and the tuned ones (``heldout_loss``); ``commands.tune`` writes ``OUT/TUNING.md``.
 
 Choices (docs/tuning.md): the chosen gains are those of the lowest training loss among the
 ``steps + 1`` evaluated iterates; training vehicles have perturbed parameters but no sensor
@@ -33,7 +33,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .spec import SpecError, SweepSpec
+from .errors import SpecError
+from .sweep.spec import SweepSpec
 
 TUNING_DIR = "tuning"
 
@@ -275,10 +276,10 @@ def heldout_loss(spec: SweepSpec, gains, max_batch: int | None = None):
     import jax.numpy as jnp
     import pandas as pd
 
-    from . import engine
     from . import montecarlo as mcarlo
-    from . import spec as spec_mod
     from . import trajectories as traj
+    from .sweep import program as P
+    from .sweep import spec as spec_mod
     from .controllers import mcg_gains
     from .params import PlantParams, nominal_params
     from .tuning import LossWeights, make_gain_loss
@@ -288,7 +289,7 @@ def heldout_loss(spec: SweepSpec, gains, max_batch: int | None = None):
     rows = rows[rows["controller"] == "tuned"]
     keys = ["experiment", "scenario", "mode", "m_p", "l_p", "speed", "accel", "seed"]
     veh = rows[keys].drop_duplicates().reset_index(drop=True)
-    plant = engine._plant(spec)
+    plant = P.plant_for(spec)
     dt = float(nominal_params().actuator.dt)
     start_steps, window_steps = int(round(ts.start_s / dt)), int(round((ts.horizon_s - ts.start_s) / dt))
     f32 = jnp.float32
@@ -296,7 +297,7 @@ def heldout_loss(spec: SweepSpec, gains, max_batch: int | None = None):
     table4 = _cast(mcg_gains(1.0), f32)
     tuned = _cast(gains, f32)
     on_cpu = jax.devices()[0].platform == "cpu"
-    max_batch = max_batch or (engine.CPU_MAX_BATCH if on_cpu else 8192)
+    max_batch = max_batch or (P.CPU_MAX_BATCH if on_cpu else 8192)
     train = {(t.scenario.value, round(p[0], 6), round(p[1], 6), round(p[2], 6)) for t in ts.train for p in t.points}
     out = []
     for (scen, mode), g in veh.groupby(["scenario", "mode"], sort=False):
@@ -333,14 +334,16 @@ def heldout_loss(spec: SweepSpec, gains, max_batch: int | None = None):
 
 # ---------------------------------------------------------------------------------------------- the subcommand
 def tune_and_evaluate(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, devices: int | None = None):
-    """Python API of ``quadarm tune``: tune, sweep the held-out experiments, write ``out/TUNING.md``.
+    """Tune, then sweep the held-out experiments with the tuned gains (``commands.tune``, the
+    Python function of ``quadarm tune``, adds the report).
 
-    Returns ``(TuneResult, SweepResult, held-out loss DataFrame, report path)``.
+    Returns ``(TuneResult, SweepResult, held-out loss DataFrame)``.
     """
     from dataclasses import replace
 
-    from . import engine
-    from . import spec as spec_mod
+    from .sweep import engine
+    from .sweep import spec as spec_mod
+    from .sweep.store import check_out_for
 
     if not isinstance(spec, SweepSpec):
         spec = spec_mod.load(spec)
@@ -349,13 +352,10 @@ def tune_and_evaluate(spec: SweepSpec | str | Path, out: str | Path, progress: b
     if not spec.has_tuned:
         raise SpecError("experiment: no experiment lists a 'tuned/<mode>' controller to evaluate the tuned gains on")
     out = Path(out)
-    engine.check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
+    check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
     result = tune(spec, out, progress)
     spec = replace(spec, tuned_gains=result.gains)
     res = engine.sweep(spec, out, devices=devices, progress=progress)
     held = heldout_loss(spec, result.gains)
     held.to_parquet(out / TUNING_DIR / "heldout_loss.parquet", index=False)
-    from analysis.tuning import write_tuning_report
-
-    path = write_tuning_report(out, spec, result, held, res.rows)
-    return result, res, held, path
+    return result, res, held

@@ -87,6 +87,20 @@ def test_pseudoinverse_drops_small_singular_values(x64):
     np.testing.assert_allclose(sv[len(kept):], 0.0, atol=1e-8)
 
 
+@pytest.mark.parametrize("rel_tol", [1e-3, 0.5, 0.8, 1.5])
+def test_closed_form_input_pinv_equals_the_thresholded_svd(rel_tol, x64):
+    rng = np.random.default_rng(7)
+    qs = rng.normal(size=(40, 10))
+    qs[:, 3:6] = rng.uniform(-np.pi, np.pi, size=(40, 3))
+    qs[:8, 4] = np.pi / 2 - np.array([0.0, 1e-9, 1e-6, 1e-4, 1e-3, 1e-2, 0.3, 1.0])  # near and at gimbal lock
+    qs[8:12, 4] = -np.pi / 2 + np.array([0.0, 1e-7, 1e-3, 0.1])
+    for q in qs:
+        q = jnp.asarray(q)
+        want = np.asarray(C.regularized_pinv(dyn.input_matrix(q)[0:8], rel_tol))
+        got = np.asarray(C.input_pinv(q, rel_tol))
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(want).max()))
+
+
 def _controller_inputs(seed=12):
     p = nominal_params()
     q, qd = (jnp.asarray(a[0]) for a in random_states(1, seed=seed, rate_scale=0.3))

@@ -17,12 +17,31 @@ def test_residual_is_exactly_linear_in_the_payload_mass():
     qd, qdd = jax.random.normal(k2, (10,)), jax.random.normal(k3, (10,))
     u = jnp.array([22.0, 0.1, -0.1, 0.02, 0.01, -0.02]) + 0.01 * jax.random.normal(k4, (6,))
     v = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), nominal_vehicle())
-    phi, xi = E.regressor(v, q, qd, qdd, u)
+    phi, xi = jax.jit(E.regressor)(v, q, qd, qdd, u)  # (eager dispatch is slow)
+    residual = jax.jit(lambda w: dyn.mass_matrix(w, q) @ qdd + dyn.coriolis_vector(w, q, qd) +
+                       dyn.gravity_vector(w, q) - dyn.input_matrix(q) @ u)
     for m in (0.1, 0.37, 0.9):
-        w = v._replace(mp=jnp.float32(m))
-        eps = dyn.mass_matrix(w, q) @ qdd + dyn.coriolis_vector(w, q, qd) + dyn.gravity_vector(w, q) - \
-            dyn.input_matrix(q) @ u
+        eps = residual(v._replace(mp=jnp.float32(m)))
         np.testing.assert_allclose(phi * m - xi, eps, rtol=2e-4, atol=2e-4)
+
+
+def test_payload_terms_are_the_exact_slope_of_the_model_terms_in_m_p(x64):
+    """The loop evaluates the model once per step and shifts it in m_p with ``payload_terms``."""
+    rng = np.random.default_rng(4)
+    v = jax.tree_util.tree_map(jnp.asarray, nominal_vehicle())
+    terms, payload = jax.jit(dyn.model_terms), jax.jit(dyn.payload_terms)  # (eager dispatch is slow)
+    for _ in range(3):
+        q, qd = jnp.asarray(rng.normal(size=10)), jnp.asarray(rng.normal(size=10))
+        slope = payload(v, q, qd)
+        for m in (0.0, 0.37, 1.0):
+            want = terms(v._replace(mp=jnp.asarray(m)), q, qd)
+            got = dyn.shift_mass(terms(v, q, qd), slope, m - v.mp)
+            for a, b in zip(got, want):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-10)
+        shared, shared_slope = jax.jit(dyn.model_and_payload_terms)(v, q, qd)
+        for a, b in zip(shared + shared_slope, terms(v, q, qd) + slope):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+        assert float(jnp.abs(slope.M).max()) > 0.1 and float(jnp.abs(slope.h).max()) > 1e-3
 
 
 def test_butterworth_has_unit_dc_gain_and_minus_3_db_at_the_cutoff():
@@ -60,7 +79,7 @@ def test_rls_converges_within_10_s_on_the_square_and_stays_in_the_projection_int
     the true mass in <= 10 s. The rest of the vehicle is nominal and the sensors are exact (the paper's
     Figure 6c setting): with the Monte-Carlo model on, the one-parameter regression also absorbs the
     other masses' errors and the differentiated noisy rates bias it (docs/sysid.md)."""
-    from mjx_quadarm import engine, spec
+    from mjx_quadarm.sweep import engine, spec
 
     rows = engine.sweep(spec.parse(RLS_SPEC), tmp_path / "out", progress=False).rows
     assert len(rows) == 9 and set(rows["estimator"]) == {"rls"}

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, engine, spec
+from mjx_quadarm import cli
+from mjx_quadarm.sweep import engine, program, spec
 from mjx_quadarm.controllers import LAWS, ControlInfo, Law, pd_control, pd_gains
 
 
@@ -31,7 +32,7 @@ def registered():
     LAWS.register("softpd", Law("softpd", soft_pd, lambda k_coup=0.0: SoftGains(pd_gains(), np.float32(0.8))))
     yield
     LAWS.unregister("softpd")
-    engine._COMPILED.clear()
+    program._COMPILED.clear()
 
 
 SPEC = """
@@ -78,7 +79,7 @@ def test_unknown_controller_names_the_registry(tmp_path, capsys):
 
 def test_gains_are_per_row_leaves():
     """Rows of different laws and modes batch together: every registered law's gains are in every row."""
-    from mjx_quadarm.program import row_inputs
+    from mjx_quadarm.sweep.program import row_inputs
 
     rows = pd.DataFrame({"controller": ["pd", "mcg", "mcg"], "mode": ["none", "uav", "coop"],
                          "k_coup": [0.0, 0.5, 1.0], "scenario": ["step", "figure8", "square"],

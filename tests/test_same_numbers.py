@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import engine, spec
+from mjx_quadarm.sweep import engine, program, spec
 
 DATA = Path(__file__).parent / "data"
 RTOL = 5e-5
@@ -50,7 +50,7 @@ def _close(a, b, rtol, floor) -> np.ndarray:
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("same") / "out"
-    engine._COMPILED.clear()
+    program._COMPILED.clear()
     return engine.sweep(spec.load(DATA / "same_numbers.toml"), out, progress=False)
 
 

@@ -11,12 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, engine, spec
+from mjx_quadarm import cli
+from mjx_quadarm.sweep import engine, spec, store
 from mjx_quadarm import controllers as C
 
 ROOT = Path(__file__).resolve().parents[1]
 # columns that describe how a row was computed, not what it is
-NON_RESULT = set(engine.EXCLUDE_FROM_EQUALITY) | {"chunk", "n_devices", "config_hash"}
+NON_RESULT = set(store.EXCLUDE_FROM_EQUALITY) | {"chunk", "n_devices", "config_hash"}
 
 BASE = """
 [sweep]
@@ -133,7 +134,7 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
 def test_other_spec_in_out_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     s1 = spec.parse(BASE)
-    engine._check_out(out, s1, engine.spec_hash(s1), 1, 1)
+    store._check_out(out, s1, store.spec_hash(s1), 1, 1)
     s2 = _write(tmp_path, BASE.replace("m_p = [0.24]", "m_p = [0.30]"))
     assert cli.main(["sweep", str(s2), "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -204,7 +205,7 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(tmp_path, mc_reference, c
     rerun = subprocess.run(cmd, env=_env(), capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert "computed 2 rollouts" in rerun.stdout  # only the missing chunk
-    got = engine.load_rows(out)
+    got = store.load_rows(out)
     pd.testing.assert_frame_equal(_results(got), _results(ref))
     assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 0  # a second call does no work
     assert "nothing to do" in capsys.readouterr().out
@@ -214,11 +215,11 @@ def test_four_cpu_devices_give_the_rows_of_one(tmp_path, mc_reference):
     path, ref = mc_reference
     out = tmp_path / "out4"
     flags = "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
-    code = ("import jax, sys; from mjx_quadarm import engine, spec; assert len(jax.local_devices()) == 4;"
+    code = ("import jax, sys; from mjx_quadarm.sweep import engine, spec; assert len(jax.local_devices()) == 4;"
             f"engine.sweep(spec.load({str(path)!r}), {str(out)!r}, progress=False)")
     r = subprocess.run([sys.executable, "-c", code], env=_env(XLA_FLAGS=flags), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
-    got = engine.load_rows(out)
+    got = store.load_rows(out)
     assert set(got["n_devices"]) == {4} and set(ref["n_devices"]) == {1}
     a, b = _results(got), _results(ref)
     num = [c for c in a.columns if pd.api.types.is_float_dtype(a[c])]

@@ -151,7 +151,7 @@ model = "MODEL"
 
 
 def test_identified_and_hybrid_models_reach_the_controller_in_sweeps(tmp_path, capsys):
-    from mjx_quadarm import engine, spec
+    from mjx_quadarm.sweep import engine, spec
 
     ones, scaled = np.ones(13), np.r_[1.1, np.ones(12)]
     _fake_sysid(tmp_path / "sys", {(0, "identified"): scaled, (0, "hybrid"): ones})

@@ -78,3 +78,16 @@ def test_figure8_jerk_by_jvp_is_the_derivative_of_acceleration(x64):
     j = np.asarray(jerk(ts))
     assert np.abs(j).max() > 0.1
     np.testing.assert_allclose(j[5:-5], j_num[5:-5], atol=1e-3 * np.abs(j).max())
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_figure8_lookup_equals_jnp_interp_bit_for_bit(dtype, x64):
+    """The O(1) arc-length look-up replaces ``jnp.interp``'s binary search without changing a bit."""
+    S = T._FIG8_S.astype(dtype)
+    rng = np.random.default_rng(0)
+    s = np.concatenate([rng.uniform(-0.1, float(S[-1]) + 0.1, 20000).astype(dtype), S,
+                        np.nextafter(S, np.inf), np.nextafter(S, -np.inf), [0.0, float(S[-1])]]).astype(dtype)
+    s = jnp.asarray(s)
+    want = jnp.interp(s, jnp.asarray(S), jnp.asarray(T._FIG8_TH, dtype=dtype))
+    got = jax.jit(jax.vmap(T._interp_fig8))(s)  # (compiled, as in the loop; eager dispatch rounds differently)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))

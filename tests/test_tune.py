@@ -6,11 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, engine, io, spec
+from mjx_quadarm import cli, io
+from mjx_quadarm.sweep import engine, spec, store
 from mjx_quadarm import controllers as C
 
 ROOT = Path(__file__).resolve().parents[1]
-NON_RESULT = set(engine.EXCLUDE_FROM_EQUALITY) | {"chunk", "config_hash", "row", "controller"}
+NON_RESULT = set(store.EXCLUDE_FROM_EQUALITY) | {"chunk", "config_hash", "row", "controller"}
 
 SPEC = """
 [sweep]
@@ -89,7 +90,7 @@ def test_tune_section_defaults_and_hash():
     rows = spec.expand(s)
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all()  # known only once tuned
     other = spec.parse(SPEC + TUNE.replace("steps = 2", "steps = 3"))
-    assert engine.spec_hash(s) != engine.spec_hash(other)
+    assert store.spec_hash(s) != store.spec_hash(other)
 
 
 BAD = [
@@ -140,7 +141,7 @@ def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
 
     io.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
     s2 = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'), "s2.toml"))
-    assert engine.spec_hash(s2) != engine.spec_hash(s)  # the gains are part of the config
+    assert store.spec_hash(s2) != store.spec_hash(s)  # the gains are part of the config
     t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
     assert t2["k_coup"].iloc[0] == pytest.approx(0.4)
     assert t2["rms_error_m"].iloc[0] != t["rms_error_m"].iloc[0]
@@ -175,5 +176,5 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
                      "--out", str(tmp_path / "run"), "--no-plot"]) == 0
     row = pd.read_parquet(tmp_path / "run" / "metrics.parquet").iloc[0]
     assert row["controller"] == "tuned" and row["k_coup"] == pytest.approx(gains.k_coup)
-    rows = engine.load_rows(out)
+    rows = store.load_rows(out)
     assert row["rms_error_m"] == pytest.approx(rows.query("controller == 'tuned'")["rms_error_m"].iloc[0], rel=0.2)

@@ -32,23 +32,21 @@ import itertools
 import math
 import tomllib
 
-import numpy as np
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import trajectories as traj
-from .controllers import VARIANTS, SwingMode, controller_names, law_of
-from .mjcf import PlantKind
-from .montecarlo import Gust, Perturbation, SensorNoise
-from .params import nominal_params
+import numpy as np
+
+from .. import trajectories as traj
+from ..controllers import VARIANTS, SwingMode, controller_names, law_of
+from ..errors import SpecError
+from ..mjcf import PlantKind
+from ..montecarlo import Gust, Perturbation, SensorNoise
+from ..params import nominal_params
 
 ESTIMATORS = ("none", "rls")
 MODELS = ("nominal", "identified", "hybrid")
 MAX_ROWS = 5_000_000  # the expanded row table itself must fit in host memory
-
-
-class SpecError(ValueError):
-    """A sweep spec that cannot be run; the message starts with the offending field."""
 
 
 @dataclass(frozen=True)
@@ -340,7 +338,7 @@ TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate":
 
 
 def _tune(t, sweep_base_seed: int) -> TuneSpec:
-    from .tuning import LossWeights
+    from ..tuning import LossWeights
 
     if not isinstance(t, dict):
         raise SpecError("tune: must be a table [tune]")
@@ -411,7 +409,7 @@ def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
     folder = Path(sw["sysid"])
     if not folder.is_absolute() and source != "<string>":
         folder = Path(source).parent / folder
-    from .sysid import load_models
+    from ..sysid import load_models
 
     try:
         models = load_models(folder)
@@ -503,7 +501,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         gp = Path(sw["gains"])
         if not gp.is_absolute() and source != "<string>":
             gp = Path(source).parent / gp
-        from .io import read_gains
+        from ..io import read_gains
 
         try:
             tuned_gains, _ = read_gains(gp, "sweep.gains")
@@ -560,7 +558,7 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
     """One row per rollout (a DataFrame), in spec order, with its structural group and horizon."""
     import pandas as pd
 
-    from .rollout import n_steps_for
+    from ..rollout import n_steps_for
 
     rows = []
     for e in spec.experiments:

@@ -1,0 +1,6 @@
+"""Monte-Carlo sweeps (SPEC 8): the spec (``spec``), the chunk plan (``plan``), the one program
+per plant (``program``), the sweep folder (``store``) and the engine that chains them (``engine``).
+
+``quadarm sweep`` is ``mjx_quadarm.commands.sweep`` (it tunes first when the spec asks);
+``engine.sweep(spec, out)`` runs the rows alone; ``store.load_rows(out)`` reads them back.
+"""

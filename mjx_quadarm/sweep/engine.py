@@ -1,0 +1,174 @@
+"""The sweep engine: a spec's rows, batched by ``vmap``, sharded over local devices, to Parquet chunks.
+
+``sweep(spec, out)`` expands the spec (``spec.expand``), plans its chunks (``plan``: longest
+horizons first, mixing experiments, scenarios and controllers), compiles the plant's one program
+(``program.compile_program``) and runs every missing chunk on it (``program.run_batch``: padded,
+sharded along the batch axis, segment by segment until its longest row ends; shorter rollouts
+freeze after their own ``n_steps``), reduces each to rows (``program.finalize_rows``) and writes
+them to the sweep folder (``store``: ``rows/chunk-NNNNN.parquet`` through an atomic rename, beside
+``manifest.json``). The chunk plan depends only on the spec, so a rerun after an interruption
+(even ``kill -9``) computes exactly the chunks whose files are missing; a different spec is
+refused. Tuned rows need their gains in the spec: ``commands.sweep`` (``quadarm sweep``) tunes
+first when the spec has a ``[tune]`` section.
+
+Several processes (hosts) split the chunks: process ``i`` of ``n`` runs chunks ``c`` with
+``c % n == i`` on its own devices and writes its own files (``init_distributed``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from ..errors import SpecError
+from . import program as P
+from .plan import Chunk, plan_chunks
+from .spec import SweepSpec, load
+from .store import chunk_path, check_out_for, load_rows, provenance, spec_hash, write_chunk
+
+
+class SweepResult(NamedTuple):
+    rows: object  # DataFrame of every finished row under out
+    n_rows: int
+    n_computed: int  # rollouts computed by this call
+    wall_time_s: float
+    steps: int  # active vehicle-steps computed by this call
+    sim_time_s: float  # of which running the chunks (compilation excluded)
+    n_programs: int = 0  # sweep programs this call compiled (at most one per plant; 0: reused or nothing to do)
+
+
+def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
+          process_index: int | None = None, process_count: int | None = None, _rows=None) -> SweepResult:
+    """Python API of ``quadarm sweep``: run (or resume) a spec into ``out`` and return its rows.
+
+    ``devices``: use the first that many local devices (default: all). ``process_index`` and
+    ``process_count`` split the chunks between processes (default: ``jax.process_index()`` and
+    ``jax.process_count()``). ``_rows`` (tests only) replaces the expanded row table.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(spec, SweepSpec):
+        spec = load(spec)
+    out = Path(out)
+    rows = check_out_for(spec, out, _rows)
+    chunks = plan_chunks(rows, spec.chunk_size)
+    h = spec_hash(spec)
+    pid = jax.process_index() if process_index is None else process_index
+    npr = jax.process_count() if process_count is None else process_count
+    mine = [c for c in chunks if c.index % npr == pid and not chunk_path(out, c.index).exists()]
+    n_todo = int(sum(len(c.rows) for c in mine))
+    steps_done = 0
+    if mine and spec.has_tuned and spec.tuned_gains is None:
+        raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm sweep "
+                        "(mjx_quadarm.commands.sweep), which tunes first")
+    sim_time, n_programs = 0.0, 0
+    if mine:
+        local = jax.local_devices()
+        if devices is not None:
+            if not 1 <= devices <= len(local):
+                raise SpecError(f"devices: {devices} requested, {len(local)} local devices present")
+            local = local[:devices]
+        budget = spec.memory_budget_mb * 2**20 if spec.memory_budget_mb > 0 else P.device_memory_budget(local)
+        plant = P.plant_for(spec)
+        prov = provenance(h, local)
+        bar = _progress(n_todo, spec.name, progress)
+        want = min(spec.chunk_size, max(len(c.rows) for c in mine))
+        if local[0].platform == "cpu":
+            want = min(want, P.CPU_MAX_BATCH * len(local))
+        bar.set_description(f"{spec.name} compiling")
+        comp = P.compile_program(plant, spec, P.row_inputs(rows.iloc[:1], spec.tuned_gains, spec.sysid_models), local,
+                               want, budget)
+        n_programs = 1 if comp.new else 0
+        msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant.value} plant "
+               f"({len(rows)} rows of {rows['scenario'].nunique()} scenarios and "
+               f"{rows[['controller', 'mode', 'estimator']].drop_duplicates().shape[0]} controller variants; batch "
+               f"{comp.batch}, {comp.compile_s:.1f} s)" if comp.new else
+               f"{spec.name}: reusing this process's sweep program for the {spec.plant.value} plant (batch {comp.batch})")
+        print(msg, file=sys.stderr, flush=True)
+        bar.set_description(spec.name)
+        try:
+            for c in mine:
+                t0 = time.perf_counter()
+                n_steps = _run_chunk(comp, rows.loc[c.rows], spec, prov, out, c)
+                dt = time.perf_counter() - t0
+                steps_done, sim_time = steps_done + n_steps, sim_time + dt
+                if not progress:  # a log line per chunk instead of the bar
+                    print(f"chunk {c.index}: {len(c.rows)} rollouts, batch {comp.batch}, run {dt:.1f} s, "
+                          f"{n_steps / dt:.3g} steps/s", file=sys.stderr, flush=True)
+                bar.update(len(c.rows))
+                bar.set_postfix_str(f"{steps_done / sim_time:.3g} steps/s")
+        finally:
+            bar.close()
+    return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time,
+                       n_programs)
+
+
+def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, chunk: Chunk) -> int:
+    t0 = time.perf_counter()
+    inputs = P.row_inputs(rows, spec.tuned_gains, spec.sysid_models)
+    mc = P.monte_carlo(spec)
+    parts = []
+    for lo in range(0, len(rows), comp.batch):
+        hi = min(lo + comp.batch, len(rows))
+        parts.append(P.take(P.run_batch(comp, mc, P.pad(P.take(inputs, lo, hi), comp.batch)), 0, hi - lo))
+    mc, true_v, draw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
+    metrics_rows = P.finalize_rows(rows, mc, true_v, draw, spec)
+    wall = time.perf_counter() - t0
+    df = pd.concat([rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True),
+                    pd.DataFrame(metrics_rows)], axis=1)
+    df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant.value)
+    df["settled"] = df["settled"].astype("boolean")  # null where the scenario has no settling time
+    df["rls_converged"] = df["rls_converged"].astype("boolean")  # null without an estimator
+    for k, v in prov.items():
+        df[k] = v
+    df["chunk"] = chunk.index
+    df["wall_time_s"] = wall / len(rows)
+    df["chunk_wall_time_s"] = wall
+    write_chunk(df, chunk_path(out, chunk.index))
+    return int(rows["n_steps"].sum())
+
+
+def _progress(total: int, name: str, enabled: bool):
+    return tqdm(total=total, desc=name, unit="rollout", disable=not enabled, file=sys.stderr, dynamic_ncols=True)
+
+
+def init_distributed(coordinator: str | None = None, num_processes: int | None = None,
+                     process_id: int | None = None) -> bool:
+    """Join a multi-host run through ``jax.distributed.initialize`` (before any JAX computation).
+
+    Arguments left ``None`` come from the environment (``QUADARM_COORDINATOR``,
+    ``QUADARM_NUM_PROCESSES``, ``QUADARM_PROCESS_ID``), or else from JAX's own cluster
+    detection (SLURM, Open MPI, Kubernetes, Cloud TPU). Returns whether it initialized.
+    """
+    env = os.environ
+    coordinator = coordinator or env.get("QUADARM_COORDINATOR")
+    if num_processes is None and "QUADARM_NUM_PROCESSES" in env:
+        num_processes = int(env["QUADARM_NUM_PROCESSES"])
+    if process_id is None and "QUADARM_PROCESS_ID" in env:
+        process_id = int(env["QUADARM_PROCESS_ID"])
+    if coordinator is None and num_processes is None and process_id is None:
+        return False
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
+    return True
+
+
+def enable_compile_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache (``QUADARM_CACHE_DIR``, default ``~/.cache/mjx_quadarm``).
+
+    Left alone when ``JAX_COMPILATION_CACHE_DIR`` is set; ``QUADARM_CACHE_DIR=""`` turns it off.
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    path = os.environ.get("QUADARM_CACHE_DIR", str(Path.home() / ".cache" / "mjx_quadarm" / "xla"))
+    if not path:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path

@@ -1,0 +1,280 @@
+"""The sweep's program: one per plant, serving every row of a sweep (SPEC 8), compiled and run.
+
+Every row is data (``loop.Row`` plus the grid point, seed and model factors: ``RowInputs``), so
+rows of any scenario, law, swing mode, estimator, gains and horizon share one compiled program.
+The program advances a batch by one *segment* of ``SEGMENT_STEPS`` steps (a ``lax.scan``); the
+engine calls it until the batch's longest row has ended, so a chunk costs only its own longest
+horizon and one program serves every horizon. The first call (``k0 == 0``) starts every vehicle
+(a ``lax.cond`` on the unbatched step counter, not a per-row select). On GPUs the carry's
+buffers are donated from call to call.
+
+``compile_program`` compiles it for a batch shape within a memory budget (halving the batch until
+it fits) and shards it over the local devices along the batch axis; ``run_batch`` runs a padded
+batch to its longest row's end; ``finalize_rows`` reduces it to one result row per rollout
+(``metrics.finalize``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .. import estimation
+from .. import metrics
+from .. import montecarlo as mcarlo
+from .. import trajectories as traj
+from ..controllers import LAWS, gains_by_law, law_of, mode_index
+from ..errors import SpecError
+from ..io import true_param_columns
+from ..loop import Carry, Extras, Loop, Row
+from ..params import PlantParams, nominal_params, scale_vehicle
+from ..plant import Plant
+from ..rollout import index_tree
+
+SEGMENT_STEPS = 1000  # steps per program call (1 s at 1 kHz)
+
+
+class RowInputs(NamedTuple):
+    """The per-rollout leaves a batch holds (leading axis: rollouts)."""
+
+    seed: np.ndarray  # int32, the Monte-Carlo vehicle
+    m_p: np.ndarray  # [kg], the grid point (the controller's model; the truth is perturbed around it)
+    l_p: np.ndarray  # [m]
+    model_factors: np.ndarray  # (13,) the controller's masses and inertias relative to the nominal (sysid)
+    row: Row
+
+
+class MonteCarlo(NamedTuple):
+    """The sweep's Monte-Carlo model, an argument of the program (so specs that differ only in
+    these numbers share it): base seed (int32), perturbation, sensor noise and gust."""
+
+    base_seed: np.ndarray
+    perturbation: mcarlo.Perturbation
+    noise: mcarlo.SensorNoise
+    gust: mcarlo.Gust
+
+
+def monte_carlo(spec) -> MonteCarlo:
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), t)  # noqa: E731
+    return MonteCarlo(np.int32(spec.base_seed), f32(spec.perturbation), f32(spec.noise), f32(spec.gust))
+
+
+class Output(NamedTuple):
+    carry: Carry
+    true: object  # VehicleParams of the perturbed truth
+    gust_draw: mcarlo.GustDraw
+
+
+def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) -> RowInputs:
+    """The inputs of a table of rows (``spec.expand``'s columns), any mix of controllers and scenarios.
+
+    ``tuned`` rows (any variant of ``controllers.VARIANTS``) get ``tuned_gains``
+    (or ``variant_gains[name]``); the others their law's defaults at their ``k_coup``.
+    """
+    variant_gains = dict(variant_gains or {})
+    if tuned_gains is not None:
+        variant_gains.setdefault("tuned", tuned_gains)
+    n = len(rows)
+    f32 = lambda c: rows[c].to_numpy(np.float32)  # noqa: E731
+    gains, laws, modes = [], np.zeros(n, np.int32), np.zeros(n, np.int32)
+    cache: dict = {}
+    for i, (c, m, k) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"])):
+        law = law_of(c)
+        key = (c, float(k))
+        if key not in cache:
+            own = None
+            if c != law.name:
+                if c not in variant_gains:
+                    raise SpecError(f"controller: {c!r} rows need tuned gains ([tune] or sweep.gains)")
+                own = variant_gains[c]
+            cache[key] = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), gains_by_law(c, float(k), own))
+        gains.append(cache[key])
+        laws[i], modes[i] = LAWS.index(law.name), mode_index(m)
+    stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *gains)
+    factors = np.ones((n, 13), np.float32)
+    if "model" in rows:
+        for i, (s, m) in enumerate(zip(rows["seed"], rows["model"])):
+            if m != "nominal":
+                if sysid_models is None:
+                    raise SpecError(f"model: {m!r} rows need sweep.sysid")
+                try:
+                    factors[i] = sysid_models.model_factors(int(s), m)
+                except ValueError as e:
+                    raise SpecError(f"model: {e}") from None
+    rls = (rows["estimator"] == "rls").to_numpy() if "estimator" in rows else np.zeros(n, bool)
+    scen = np.asarray([traj.SCENARIOS.index(s) for s in rows["scenario"]], np.int32)
+    row = Row(laws, modes, rls, scen, traj.ScenarioParams(f32("speed"), f32("accel")), stacked,
+              rows["n_steps"].to_numpy(np.int32))
+    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row)
+
+
+class Program:
+    """The compiled-once sweep program of one plant and Monte-Carlo model (see the module docstring)."""
+
+    def __init__(self, plant, noise_on: bool, gust_on: bool, segment_steps: int = SEGMENT_STEPS, unroll: int = 1):
+        self.plant, self.segment_steps, self.unroll = plant, int(segment_steps), int(unroll)
+        self.loop = Loop(plant, noise=noise_on, gusts=gust_on)
+        f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+        nominal = nominal_params()
+        self.act, self.base = f32(nominal.actuator), f32(nominal.vehicle)
+        self.rls = estimation.cast(estimation.RLSParams(), jnp.float32)
+
+    def vehicle(self, mc: MonteCarlo, inp: RowInputs):
+        """``(plant params, controller model, extras, Monte-Carlo vehicle)`` of one row."""
+        nominal_v = self.base._replace(mp=inp.m_p, lp=inp.l_p)  # the grid point's nominal vehicle
+        v = mcarlo.vehicle_for(mc.base_seed, inp.seed, nominal_v, mc.perturbation, mc.gust)
+        model = scale_vehicle(nominal_v, inp.model_factors)  # the controller's model (nominal: factors 1)
+        extras = Extras(v.keys.noise, mc.noise, mc.gust, v.gust_draw, self.rls)
+        return PlantParams(v.true, self.act), model, extras, v
+
+    def _init_one(self, mc: MonteCarlo, inp: RowInputs) -> Carry:
+        pp, _, extras, _ = self.vehicle(mc, inp)
+        return self.loop.init(pp, inp.row, extras, jnp.float32)
+
+    def _segment_one(self, mc: MonteCarlo, inp: RowInputs, carry: Carry, k0) -> Output:
+        pp, model, extras, v = self.vehicle(mc, inp)
+        carry, _ = self.loop.run(pp, model, inp.row, extras, self.segment_steps, k0=k0, carry=carry,
+                                 unroll=self.unroll)
+        return Output(carry, v.true, v.gust_draw)
+
+    def __call__(self, mc: MonteCarlo, inp: RowInputs, carry: Carry, k0) -> Output:
+        """Advance the batch ``inp`` from ``carry`` at step ``k0`` by one segment (``k0 == 0``: from the start)."""
+        carry = jax.lax.cond(k0 == 0, lambda: jax.vmap(self._init_one, in_axes=(None, 0))(mc, inp), lambda: carry)
+        return jax.vmap(self._segment_one, in_axes=(None, 0, 0, None))(mc, inp, carry, k0)
+
+    def carry_shape(self, mc, inp_shape) -> Carry:
+        return jax.eval_shape(jax.vmap(self._init_one, in_axes=(None, 0)), mc, inp_shape)
+
+
+# ---------------------------------------------------------------------------------------------- compiled and run
+def pad(tree, size: int):
+    def pad(x):
+        x = np.asarray(x)
+        if len(x) == size:
+            return x
+        return np.concatenate([x, np.repeat(x[-1:], size - len(x), axis=0)])
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def take(tree, lo: int, hi: int):
+    return jax.tree_util.tree_map(lambda x: x[lo:hi], tree)
+
+
+def device_memory_budget(devices) -> float:
+    """Bytes a sweep may use per device when the spec leaves it open: half a GPU, a quarter of the RAM."""
+    try:
+        stats = devices[0].memory_stats() or {}
+    except Exception:  # CPU backends may not report
+        stats = {}
+    if "bytes_limit" in stats:
+        return 0.5 * stats["bytes_limit"]
+    try:
+        return 0.25 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 4e9
+
+
+CPU_MAX_BATCH = 128  # rollouts per CPU device and call: larger mcg batches deadlock XLA's CPU runtime (docs/sweeps.md)
+_COMPILED: dict = {}  # compiled programs of this process, by plant, Monte-Carlo model, registries and batch shape
+_PLANTS: dict = {}
+
+
+def plant_for(spec):
+    key = (spec.plant, spec.solver_iterations, spec.ls_iterations)
+    if key not in _PLANTS:
+        _PLANTS[key] = Plant(spec.plant, solver_iterations=spec.solver_iterations, ls_iterations=spec.ls_iterations)
+    return _PLANTS[key]
+
+
+class Compiled(NamedTuple):
+    fn: object
+    program: object  # program.Program
+    batch: int  # rollouts per call (a multiple of the device count)
+    sharding: object
+    replicated: object
+    bytes: int
+    compile_s: float
+    new: bool  # compiled by this call (not found in this process's cache)
+
+
+def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: float) -> Compiled:
+    """Compile the sweep's one program for ``batch`` rollouts, halving the batch until it fits the budget.
+
+    ``sample``: ``RowInputs`` of at least one row (shapes and dtypes only)."""
+
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    nd = len(devices)
+    # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
+    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on,
+                 LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices))
+    gpu = devices[0].platform != "cpu"
+    mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
+                                                               sharding=replicated), monte_carlo(spec))
+    t0 = time.perf_counter()
+    new = False
+    while True:
+        batch = max(nd, -(-batch // nd) * nd)
+        key = structure + (batch,)
+        hit = _COMPILED.get(key)
+        if hit is None:
+            new = True
+            prog = Program(plant, spec.noise_on, spec.gust_on)
+            args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
+                                                                         sharding=sharding), sample)
+            # empty leaves of MJX data (shape (batch, 0)) cannot be split: XLA keeps them replicated
+            carry = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated if 0 in x.shape else sharding),
+                prog.carry_shape(mc, args))
+            k0 = jax.ShapeDtypeStruct((), np.int32)
+            fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
+            hit = _COMPILED[key] = (fn, prog)
+        fn, prog = hit
+        ma = fn.memory_analysis()  # per device for a sharded program
+        per_device = 0 if ma is None else (ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+        if per_device <= budget_bytes:
+            return Compiled(fn, prog, batch, sharding, replicated, int(per_device), time.perf_counter() - t0, new)
+        if batch <= nd:
+            raise SpecError(f"sweep.memory_budget_mb: one rollout per device needs {per_device / 2**20:.1f} MB, more "
+                            f"than the budget of {budget_bytes / 2**20:.1f} MB")
+        batch = max(nd, batch // 2)
+
+
+def run_batch(comp: Compiled, mc, inputs) -> tuple:
+    """Run one padded batch of ``RowInputs`` to its longest row's end: ``(MetricsCarry, true, gust draw)``
+    as NumPy (one program call per ``SEGMENT_STEPS`` steps). ``mc``: ``program.MonteCarlo``."""
+    mc = jax.device_put(mc, comp.replicated)
+    args = jax.device_put(inputs, comp.sharding)
+    n_max = int(np.max(inputs.row.n_active))
+    shapes = comp.program.carry_shape(mc, args)
+    carry_shardings = comp.fn.input_shardings[0][2]  # made on the devices with the layout the program expects
+    carry = jax.jit(lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes),
+                    out_shardings=carry_shardings)()
+    out = None
+    for k0 in range(0, max(n_max, 1), comp.program.segment_steps):
+        out = comp.fn(mc, args, carry, np.int32(k0))
+        carry = out.carry
+    out = jax.device_get(out)
+    return out.carry.metrics, out.true, out.gust_draw
+
+
+def finalize_rows(rows, mc, true_v, draw, spec):
+    out = []
+    act = nominal_params().actuator
+    for i, (_, r) in enumerate(rows.iterrows()):
+        m = metrics.finalize(r["scenario"], index_tree(mc, i), (r["window_start_s"], r["horizon_s"]), act.dt)
+        tv = index_tree(true_v, i)
+        truth = true_param_columns(PlantParams(tv, act))
+        extra = {}
+        if spec.gust_on:
+            extra = {"gust_t_start_s": float(draw.t_start[i]), "gust_heading_rad": float(draw.heading[i])}
+        out.append({**truth, **extra, **m})
+    return out
