@@ -1,15 +1,19 @@
 """mjx_quadarm: batched MJX simulation of a quadrotor with a 2-DOF arm and a cable-suspended payload.
 
-Importing the package sets ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` when the user has
-not set ``XLA_FLAGS`` (SPEC section 9): on small CPU machines XLA's CPU backend can hang on
-vmapped MJX batches without it, and runs faster with it. The flag only concerns XLA's CPU
-backend; on a GPU it changes nothing. It takes effect only if JAX has not started yet.
+Importing the package adds ``--xla_cpu_multi_thread_eigen=false`` to ``XLA_FLAGS`` unless the
+user's flags already set ``xla_cpu_multi_thread_eigen`` (SPEC section 9): on small CPU machines
+XLA's CPU backend can hang on vmapped MJX batches without it, and runs faster with it. Other
+flags the user sets (``--xla_force_host_platform_device_count=4``, say) are kept beside it. The
+flag only concerns XLA's CPU backend; on a GPU it changes nothing. It takes effect only if JAX
+has not started yet.
 """
 
 import os as _os
 
-if "XLA_FLAGS" not in _os.environ:
-    _os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false"
+_EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
+_flags = _os.environ.get("XLA_FLAGS", "")
+if "xla_cpu_multi_thread_eigen" not in _flags:
+    _os.environ["XLA_FLAGS"] = f"{_flags} {_EIGEN_FLAG}".strip()
 
 __version__ = "0.1.0"
 

@@ -131,16 +131,17 @@ def _cpu_worker(args):
     from .attitude import desired_rotation, feedforward_rates
     from .controllers import AttitudeFF, default_gains, law_of, make_controller
     from .measurement import cable_length, measure
-    from .mjcf import PlantKind, compile_model
+    from .mjcf import PlantKind
     from .params import nominal_params
     from .plant import Plant
     from .rollout import initial_q
 
     kind = PlantKind(plant_name)
     p = nominal_params()
-    mj_model = compile_model(kind, p.vehicle, p.actuator)
+    plant = Plant(kind, p)
+    mj_model = plant.mj_model  # the same model and solver settings as the MJX plant
     datas = [mujoco.MjData(mj_model) for _ in range(n)]
-    qpos0, qvel0 = (np.asarray(x) for x in Plant(kind, p).q10_to_mj(p, initial_q(), jnp.zeros(10)))
+    qpos0, qvel0 = (np.asarray(x) for x in plant.q10_to_mj(p, initial_q(), jnp.zeros(10)))
     for d in datas:
         d.qpos[:], d.qvel[:] = qpos0, qvel0
     control = make_controller(controller, mode)

@@ -6,12 +6,14 @@ Bad input gives a one-line ``quadarm: error: ...`` naming the field, and exit st
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 from analysis.summary import format_table, summary
 
+from . import interrupt
 from .versions import MujocoPairError, check_mujoco_pair
 
 
@@ -61,6 +63,12 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _interrupted() -> int:
+    """After a Ctrl-C: the message, and 130 (``console_main`` leaves without interpreter teardown)."""
+    print(f"quadarm: {interrupt.message()}", file=sys.stderr, flush=True)
+    return 130
+
+
 def _cmd_sweep(args) -> int:
     from . import commands
     from .errors import SpecError
@@ -72,14 +80,13 @@ def _cmd_sweep(args) -> int:
     else:
         engine.init_distributed()  # from QUADARM_* variables, if set
     engine.enable_compile_cache()
+    interrupt.install(f"interrupted; finished chunks are kept under {args.out}; rerun the same command to resume")
     try:
         res = commands.sweep(args.spec, args.out, devices=args.devices, progress=not args.no_progress)
     except SpecError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
-        print(f"quadarm: interrupted; finished chunks are kept under {args.out}; rerun the same command to resume",
-              file=sys.stderr)
-        return 130
+        return _interrupted()
     rows = res.rows
     if res.n_computed == 0:
         print(f"nothing to do: all {res.n_rows} rollouts are already under {args.out}")
@@ -107,15 +114,15 @@ def _cmd_tune(args) -> int:
     from .sweep import engine
 
     engine.enable_compile_cache()
+    interrupt.install(f"interrupted; a finished tuning and finished chunks are kept under {args.out}; rerun the "
+                      f"same command to resume")
     try:
         result, res, held, path = commands.tune(args.spec, args.out, progress=not args.no_progress,
-                                                    devices=args.devices)
+                                                devices=args.devices)
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
-        print(f"quadarm: interrupted; a finished tuning and finished chunks are kept under {args.out}; rerun the same "
-              f"command to resume", file=sys.stderr)
-        return 130
+        return _interrupted()
     info = result.info
     print((f"reused the tuning under {args.out}/tuning: " if result.reused else "tuned: ") +
           f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (step {info['best_step']} of "
@@ -335,7 +342,22 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a Ctrl-C outside the long subcommands
+        return _interrupted()
+    finally:
+        interrupt.restore()
+
+
+def console_main() -> None:
+    """The ``quadarm`` program: ``main``, then exit; after a Ctrl-C without interpreter teardown
+    (``interrupt``: XLA's threads may still run, and tearing down under them can segfault)."""
+    rc = main()
+    if rc == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(rc)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -19,7 +19,7 @@ from . import tuner
 from .sweep import engine
 from .sweep.spec import SweepSpec, expand, load
 from .sweep.plan import plan_chunks
-from .sweep.store import check_out_for, chunk_path
+from .sweep.store import check_out_for, chunk_path, lock
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -32,12 +32,13 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
-    if spec.has_tuned and spec.tuned_gains is None and spec.tune is not None:
-        check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
-        if _missing_chunks(spec, out):
-            spec = replace(spec, tuned_gains=tuner.tune(spec, Path(out), progress).gains)
-    return engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
-                        process_count=process_count)
+    with lock(out) as out:  # the folder is this process's from the tuning to the last chunk
+        if spec.has_tuned and spec.tuned_gains is None and spec.tune is not None:
+            check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
+            if _missing_chunks(spec, out):
+                spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
+        return engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
+                            process_count=process_count)
 
 
 def _missing_chunks(spec: SweepSpec, out) -> bool:
@@ -52,8 +53,9 @@ def tune(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, d
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
-    result, res, held = tuner.tune_and_evaluate(spec, out, progress=progress, devices=devices)
-    path = write_tuning_report(Path(out), replace(spec, tuned_gains=result.gains), result, held, res.rows)
+    with lock(out) as out:
+        result, res, held = tuner.tune_and_evaluate(spec, out, progress=progress, devices=devices)
+        path = write_tuning_report(out, replace(spec, tuned_gains=result.gains), result, held, res.rows)
     return result, res, held, path
 
 

@@ -9,6 +9,15 @@ pure functions of one vehicle, to be batched with ``jax.vmap`` by the engine:
 - ``plant.step(params, state, u)``: one period: mixer, rotor and joint lags, ``mjx.step``;
 - ``plant.measure(params, state)``: the 10-DOF ``(q, q_dot)`` (``measurement`` module).
 
+Solver: the tendon plant runs MJX's Newton solver with ``iterations = 1, ls_iterations = 4``
+(``TENDON_SOLVER``) unless told otherwise; MuJoCo's defaults (100, 50) are a spec's
+``solver_iterations = 100, ls_iterations = 50``. Measured on every paper scenario (pd and
+mcg/coop at three (m_p, l_p) points, 10 s from the start): the payload stays within 1.7e-5 m of
+the default solver's trajectory and the stretch within 2.4e-5 of l_p (as with the default), at
+twice the closed-loop rate on a CPU (docs/model.md, tests/test_plant.py); the constraint
+problem of one taut cable is solved in one Newton step, and the while loop of 100 iterations
+is gone (reverse mode works through it, SPEC 9). The rigid plant keeps MuJoCo's defaults.
+
 Parameters that MuJoCo derives at compile time for its constraint solver (``*_invweight0``)
 keep their nominal values when a sweep perturbs masses; they only scale the softness of the
 cable limit, whose stretch is measured per rollout.
@@ -38,6 +47,9 @@ class PlantState(NamedTuple):
     tau_joint: jnp.ndarray  # (2,) applied arm-joint torques [N m]
 
 
+TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant by default (module docstring)
+
+
 class Plant:
     """One of the two plants of SPEC section 3; see the module docstring."""
 
@@ -49,6 +61,9 @@ class Plant:
         self.kind = PlantKind(kind)
         nominal = nominal or nominal_params()
         self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator)
+        if self.kind is PlantKind.TENDON:
+            solver_iterations = TENDON_SOLVER[0] if solver_iterations is None else solver_iterations
+            ls_iterations = TENDON_SOLVER[1] if ls_iterations is None else ls_iterations
         if solver_iterations is not None:
             self.mj_model.opt.iterations = int(solver_iterations)
         if ls_iterations is not None:

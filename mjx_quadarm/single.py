@@ -13,6 +13,8 @@ from .controllers import VARIANTS, check_mode, default_gains, law_of
 from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_atomic
 from .mjcf import PlantKind
 from .params import nominal_params, thrust_bounds
+from .sweep.spec import L_P_MAX
+from .sweep.store import check_writable
 
 RECORD_EVERY = 10  # steps between time-series samples (100 Hz at dt = 1 ms)
 
@@ -39,6 +41,8 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
         raise ValueError(f"mass: payload mass must be positive, got {mass} kg")
     if length <= 0:
         raise ValueError(f"length: cable length must be positive, got {length} m")
+    if length > L_P_MAX:
+        raise ValueError(f"length: cable length {length:g} m is longer than the {L_P_MAX:g} m the model is meant for")
     p = nominal_params(mass, length)
     f_hi = float(thrust_bounds(p.vehicle, p.actuator)[1])
     if p.vehicle.m_total * p.vehicle.g >= f_hi:
@@ -102,6 +106,10 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         raise ValueError(f"model: unknown model {model!r}; choose from nominal, identified, hybrid")
     if model != "nominal" and sysid is None:
         raise ValueError(f"model: {model!r} needs --sysid (a quadarm sysid folder)")
+    if out is not None:
+        check_writable(out)  # before the simulation, not after it
+    if mode == "none" and controller not in VARIANTS:
+        k_coup = 0.0  # no coupling without swing compensation: the row says 0, as a sweep's row does
     t_start = time.perf_counter()
     params = nominal_params(mass, length)
     ctrl_model = params.vehicle
@@ -160,7 +168,9 @@ def effective_window(scenario, sp, horizon_s: float | None = None):
     if horizon_s is not None:
         if not horizon_s > t0:
             raise ValueError(f"horizon: {horizon_s} s ends before the evaluation window starts at {t0:g} s")
-        t1 = min(t1, float(horizon_s))
+        if horizon_s > t1 + 1e-9:
+            raise ValueError(f"horizon: {horizon_s} s is past the end of the {scenario} scenario ({t1:g} s)")
+        t1 = float(horizon_s)
     return t0, t1
 
 

@@ -19,8 +19,9 @@ Choices (docs/tuning.md): the chosen gains are those of the lowest training loss
 ``steps + 1`` evaluated iterates; training vehicles have perturbed parameters but no sensor
 noise and no gust (the evaluation sweep has the spec's noise and gust); the parameterization's
 bounds use the nominal vehicle (0.24 kg, 1.15 m); the baseline is Table 4's mcg gains with
-``k_coup = 1`` (what the tables use); a tendon training plant runs with solver iterations 1
-(the default solver's ``while_loop`` has no reverse mode, SPEC section 9).
+``k_coup = 1`` (what the tables use); a tendon training plant runs the sweep's own solver settings
+(``plant.TENDON_SOLVER``: one Newton iteration, which reverse mode goes through; MuJoCo's default
+solver's ``while_loop`` has no reverse mode, SPEC section 9).
 """
 
 from __future__ import annotations
@@ -104,14 +105,13 @@ def make_objective(spec: SweepSpec, dtype=None):
 
     from . import montecarlo as mcarlo
     from . import trajectories as traj
-    from .mjcf import PlantKind
     from .params import PlantParams, nominal_params
     from .plant import Plant
     from .tuning import LossWeights, from_gains, make_window_loss, to_gains
 
     ts = spec.tune
     dtype = dtype or jnp.zeros(()).dtype
-    plant = Plant(ts.plant, solver_iterations=1 if ts.plant is PlantKind.TENDON else None)
+    plant = Plant(ts.plant)  # the sweep's own solver settings (the tendon's are reverse-differentiable)
     dt = float(nominal_params().actuator.dt)
     window_steps = int(round(ts.window_s / dt))
     start_steps = int(round(ts.start_s / dt))

@@ -28,16 +28,19 @@ def test_validate_exits_nonzero_on_failure(monkeypatch, capsys):
     assert "FAIL" in capsys.readouterr().out
 
 
-def test_xla_flag_set_only_when_user_has_none():
+def test_xla_cpu_guard_is_added_beside_the_users_flags_unless_they_set_it():
     code = "import os, mjx_quadarm; print(os.environ['XLA_FLAGS'])"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "--xla_cpu_multi_thread_eigen=false"
-    env["XLA_FLAGS"] = "--xla_dump_to=/tmp/x"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "--xla_dump_to=/tmp/x"
+    flags = lambda: subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,  # noqa: E731
+                                   check=True).stdout.strip()
+    assert flags() == "--xla_cpu_multi_thread_eigen=false"
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"  # docs/sweeps.md's own example
+    assert flags() == "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
+    env["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=true"  # the user's explicit choice stays
+    assert flags() == "--xla_cpu_multi_thread_eigen=true"
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_run_writes_row_timeseries_and_figure(tmp_path, capsys):
     import pandas as pd
 
@@ -69,11 +72,16 @@ def test_run_writes_row_timeseries_and_figure(tmp_path, capsys):
     (["--mode", "both"], "mode"),
     (["--mass", "heavy"], "--mass"),
     (["--plant", "rope"], "plant"),
+    (["--length", "1e9"], "length"),
+    (["--horizon", "1000"], "horizon"),
+    (["--out", "FILE"], "out"),
+    (["--out", "FILE/under"], "out"),
 ])
 def test_run_bad_input_is_one_line_exit_2(args, field, tmp_path, capsys):
     base = {"--scenario": "step", "--controller": "mcg", "--mass": "0.24", "--length": "1.15", "--out": str(tmp_path)}
+    (tmp_path / "FILE").write_text("a file, not a folder")
     for k, v in zip(args[::2], args[1::2]):
-        base[k] = v
+        base[k] = v.replace("FILE", str(tmp_path / "FILE"))
     argv = ["run"] + [x for kv in base.items() for x in kv]
     with pytest.raises(SystemExit) if field.startswith("--") else _nullcontext():
         rc = cli.main(argv)

@@ -35,6 +35,7 @@ def _assert_healthy(rows, results):
         assert r["tendon_stretch_max"] < 0.01 * l, ((m, l, s), r["tendon_stretch_max"])
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 @pytest.mark.parametrize("controller,mode", CONTROLLERS)
 def test_figure8_extremes_do_not_diverge(tendon_plant, controller, mode):
     """CI-sized: the hardest Table 8 corners at 1.5 m/s, the first 9 s (entry transient, first half loop)."""
@@ -42,6 +43,7 @@ def test_figure8_extremes_do_not_diverge(tendon_plant, controller, mode):
     _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows, n_steps=9000))
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 @pytest.mark.parametrize("controller,mode", [("pd", "none"), ("mcg", "coop")])
 def test_accel_brake_5ms_through_braking(tendon_plant, controller, mode):
     rows = [(0.24, 2.00, 5.0), (0.50, 2.00, 5.0)]

@@ -113,11 +113,12 @@ def _controller_inputs(seed=12):
 @pytest.mark.parametrize("mode", ["arm", "uav", "coop"])
 def test_k_coup_zero_equals_no_compensation(mode, x64):
     p, q, qd, ref, ff = _controller_inputs()
-    u0, _ = C.make_controller("mcg", "none")(C.mcg_gains(), p.vehicle, p.actuator, ref, ff, q, qd)
-    u_m, info = C.make_controller("mcg", mode)(C.mcg_gains(k_coup=0.0), p.vehicle, p.actuator, ref, ff, q, qd)
+    none, with_mode = jax.jit(C.make_controller("mcg", "none")), jax.jit(C.make_controller("mcg", mode))  # (eager is slow)
+    u0, _ = none(C.mcg_gains(), p.vehicle, p.actuator, ref, ff, q, qd)
+    u_m, info = with_mode(C.mcg_gains(k_coup=0.0), p.vehicle, p.actuator, ref, ff, q, qd)
     np.testing.assert_allclose(u_m, u0, atol=1e-12)
     assert float(info.delta_norm) == 0.0
-    u_1, info1 = C.make_controller("mcg", mode)(C.mcg_gains(k_coup=1.0), p.vehicle, p.actuator, ref, ff, q, qd)
+    u_1, info1 = with_mode(C.mcg_gains(k_coup=1.0), p.vehicle, p.actuator, ref, ff, q, qd)
     assert float(info1.delta_norm) > 0.0
 
 

@@ -74,6 +74,7 @@ horizon_s = 12.0
 """
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_rls_converges_within_10_s_on_the_square_and_stays_in_the_projection_interval(tmp_path):
     """Issue 7's acceptance: m_p in {0.10, 0.24, 0.50} x l_p in {0.5, 1.15, 2.0}, from 0.5 kg: within 5 % of
     the true mass in <= 10 s. The rest of the vehicle is nominal and the sensors are exact (the paper's

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mjx_quadarm import metrics as M
 from mjx_quadarm.trajectories import STEP_FROM, STEP_TO, Scenario
@@ -8,10 +9,11 @@ from mjx_quadarm.trajectories import STEP_FROM, STEP_TO, Scenario
 
 def _fold(scenario, ts, qs, p_ref, window, lengths=None, lp=1.0):
     c = M.init(jnp.float64)
+    update = jax.jit(M.update, static_argnums=0)  # (eager dispatch of thousands of updates is slow)
     for i, t in enumerate(ts):
         L = lp if lengths is None else lengths[i]
-        c = M.update(scenario, c, jnp.asarray(t), tuple(jnp.asarray(w) for w in window), jnp.asarray(qs[i]),
-                     jnp.zeros(10), jnp.asarray(p_ref[i]), jnp.asarray(L), lp)
+        c = update(scenario, c, jnp.asarray(t), tuple(jnp.asarray(w) for w in window), jnp.asarray(qs[i]),
+                   jnp.zeros(10), jnp.asarray(p_ref[i]), jnp.asarray(L), jnp.asarray(lp))
     return M.finalize(scenario, c, window, ts[1] - ts[0])
 
 

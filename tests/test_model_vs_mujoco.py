@@ -24,6 +24,7 @@ def test_mass_matrix_check_detects_a_wrong_model():
     assert not mass.passed and not grav.passed
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_trajectory_matches_mujoco_rigid_plant():
     c = V.check_trajectory(duration=2.0)
     assert c.passed, c

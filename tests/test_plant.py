@@ -1,11 +1,20 @@
 """The MJX plants: cable, hover, actuator bounds, batching, example models."""
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pandas as pd
+import pytest
 
+from mjx_quadarm import loop as L
+from mjx_quadarm import trajectories as traj
 from mjx_quadarm import validation as V
+from mjx_quadarm.measurement import payload_position
 from mjx_quadarm.mjcf import PlantKind, build_mjcf, example_path
-from mjx_quadarm.params import nominal_params
+from mjx_quadarm.params import PlantParams, nominal_params
+from mjx_quadarm.plant import TENDON_SOLVER, Plant
+from mjx_quadarm.sweep.program import row_inputs
 
 
 def test_tendon_hanging_at_rest():
@@ -45,3 +54,39 @@ def test_example_models_are_current_and_compile():
         m = mujoco.MjModel.from_xml_path(str(path))
         assert m.nu == 6
         assert m.ntendon == (1 if kind is PlantKind.TENDON else 0)
+
+
+@pytest.mark.slow  # two sweep programs of 24 rows, 10 s each: about 4 min on 2 cores
+def test_tendon_solver_default_tracks_mujocos_default_solver():
+    """The tendon plant's solver (iterations 1, ls_iterations 4) against MuJoCo's default (100, 50):
+    every paper scenario, pd and mcg/coop at three (m_p, l_p) points, the first 10 s: the payload
+    within 1 cm of the default's trajectory and the stretch under 1 % of l_p (docs/model.md)."""
+    n = 10000
+    base = [{"m_p": mp, "l_p": lp, "speed": float(traj.make_params(s, 1.5 if s == "figure8" else None).speed),
+             "accel": float(traj.make_params(s, 1.5 if s == "figure8" else None).accel), "controller": c, "mode": m,
+             "scenario": s, "k_coup": 1.0, "estimator": "none", "n_steps": n, "seed": 0}
+            for s in ("step", "figure8", "square", "accel_brake") for c, m in (("pd", "none"), ("mcg", "coop"))
+            for mp, lp in ((0.10, 0.50), (0.50, 2.00), (0.24, 1.15))]
+    inp = row_inputs(pd.DataFrame(base))
+    p = nominal_params()
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+    act, v0 = f32(p.actuator), f32(p.vehicle)
+
+    def flown(plant):
+        loop = L.Loop(plant)
+
+        def one(mp, lp, row):
+            v = v0._replace(mp=mp, lp=lp)
+            obs = lambda view: (payload_position(plant.kind, v, view.state.data.qpos), view.cable_length)  # noqa
+            return loop.run(PlantParams(v, act), v, row, L.default_extras(), n, observe=obs, every=10)[1]
+
+        args = (jnp.asarray(inp.m_p), jnp.asarray(inp.l_p), jax.tree_util.tree_map(jnp.asarray, inp.row))
+        return (np.asarray(x) for x in jax.jit(jax.vmap(one))(*args))
+
+    assert TENDON_SOLVER == (1, 4) and Plant("tendon").mj_model.opt.iterations == 1
+    pay_ref, _ = flown(Plant("tendon", solver_iterations=100, ls_iterations=50))
+    pay, length = flown(Plant("tendon"))
+    dev = np.linalg.norm(pay - pay_ref, axis=-1).max(axis=1)
+    stretch = ((length - np.asarray(inp.l_p)[:, None]) / np.asarray(inp.l_p)[:, None]).max(axis=1)
+    assert np.isfinite(pay).all() and dev.max() < 0.01, dev
+    assert stretch.max() < 0.01, stretch

@@ -97,6 +97,12 @@ BAD = [
     ("malformed toml", BASE.replace("[sweep]", "[sweep"), "malformed TOML"),
     ("no experiment", BASE.split("[[experiment]]")[0], "experiment"),
     ("horizon before window", BASE.replace("horizon_s = 5.0", "horizon_s = 2.0"), "experiment.e.horizon_s"),
+    ("cable of 1e9 m", BASE.replace("l_p = [1.15]", "l_p = [1e9]"), "experiment.e.l_p[0]"),
+    ("duplicate grid value", BASE.replace("m_p = [0.24]", "m_p = [0.24, 0.3, 0.24]"), "experiment.e.m_p[2]"),
+    ("base seed past int32", BASE.replace("seeds = 1", f"seeds = 1\nbase_seed = {2**32}"), "sweep.base_seed"),
+    ("base seed past int64", BASE.replace("seeds = 1", f"seeds = 1\nbase_seed = {2**64}"), "sweep.base_seed"),
+    ("horizon past the end", BASE.replace("horizon_s = 5.0", "horizon_s = 1000.0"), "experiment.e.horizon_s"),
+    ("1e8 seeds", BASE.replace("seeds = 1", "seeds = 100000000"), "sweep.seeds"),
     ("grid too big", BASE.replace("m_p = [0.24]", f"m_p = {[round(0.1 + i * 1e-4, 5) for i in range(3000)]}")
      .replace("l_p = [1.15]", f"l_p = {[round(0.5 + i * 1e-3, 4) for i in range(2000)]}"), "experiment: the grid"),
 ]
@@ -131,6 +137,86 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert spec.n_rows(tune) == 3 * 4 * 4 + 2 * 4 and tune.tune.normalized() == paper.tune.normalized()
 
 
+def test_non_utf8_spec_is_one_line_exit_2(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_bytes(BASE.replace('name = "t"', 'name = "t\xe9"').encode("latin-1"))
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not UTF-8" in err[0], err
+
+
+def test_bad_devices_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(_write(tmp_path, BASE)), "--out", str(out), "--devices", "64"]) == 2
+    assert "devices:" in capsys.readouterr().err
+    assert not (out / store.MANIFEST).exists()
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file", "read-only"])
+def test_unwritable_out_is_one_line_exit_2_before_any_compute(tmp_path, capsys, where):
+    f = tmp_path / "f"
+    f.write_text("x")
+    out = {"a file": f, "under a file": f / "out", "read-only": tmp_path / "ro" / "out"}[where]
+    if where == "read-only":
+        (tmp_path / "ro").mkdir()
+        os.chmod(tmp_path / "ro", 0o555)
+        if os.access(tmp_path / "ro", os.W_OK):  # root ignores permission bits
+            pytest.skip("running as root: permission bits do not make a folder read-only")
+    t0 = time.perf_counter()
+    rc = cli.main(["sweep", str(_write(tmp_path, BASE)), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("quadarm: error: out: "), err
+    assert time.perf_counter() - t0 < 20  # refused before compiling (compiling takes about a minute)
+
+
+def test_a_second_process_on_the_folder_exits_2_at_once(tmp_path):
+    out = tmp_path / "out"
+    with store.lock(out):
+        r = subprocess.run([sys.executable, "-m", "mjx_quadarm.cli", "sweep", str(_write(tmp_path, BASE)), "--out",
+                            str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert f"{out} is in use by pid {os.getpid()}" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    with store.lock(out):  # released when the holder leaves
+        pass
+
+
+def test_stale_temporaries_are_hidden_and_removed_and_a_bad_chunk_is_moved_aside(tmp_path, capsys):
+    """What a kill -9 during a write leaves: hidden from dataset readers, removed at the next start;
+    a truncated chunk file fails its check and is moved to rows/_bad/ (no program runs here: the
+    plan's chunks are checked against a folder prepared by hand)."""
+    s = spec.parse(BASE)
+    out = tmp_path / "out"
+    rows = store.check_out_for(s, out)
+    chunks = engine.plan_chunks(rows, s.chunk_size)
+    (out / "rows").mkdir()
+    good = pd.DataFrame({"row": [0], "config_hash": [store.spec_hash(s)], "x": [1.0]})
+    store.write_chunk(good, store.chunk_path(out, 0))
+    stale = out / "rows" / "_chunk-00001.parquet.12345.tmp"
+    stale.write_bytes(b"PAR1 half a file")
+    assert pd.read_parquet(out / "rows").shape == (1, 3)  # the README's reader skips the hidden temporary
+    assert store.remove_stale_temporaries(out) == 1 and not stale.exists()
+    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == {0}
+    data = store.chunk_path(out, 0).read_bytes()
+    store.chunk_path(out, 0).write_bytes(data[: len(data) // 2])  # truncated
+    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == set()
+    assert "failed its check" in capsys.readouterr().err
+    assert not store.chunk_path(out, 0).exists() and len(list((out / "rows" / "_bad").iterdir())) == 1
+    other = good.assign(config_hash="another")
+    store.write_chunk(other, store.chunk_path(out, 0))
+    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == set()
+
+
+def test_chunk_columns_carry_their_units(tmp_path):
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "c.parquet"
+    store.write_chunk(pd.DataFrame({"row": [0], "m_p": [0.24], "l_p": [1.15], "true_I0_xx": [0.01],
+                                    "tendon_stretch_max": [1e-5]}), path)
+    schema = pq.read_schema(path)
+    unit = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in schema}
+    assert unit == {"row": "", "m_p": "kg", "l_p": "m", "true_I0_xx": "kg m^2", "tendon_stretch_max": "m"}
+
+
 def test_other_spec_in_out_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     s1 = spec.parse(BASE)
@@ -142,6 +228,7 @@ def test_other_spec_in_out_is_refused(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------------------- rows
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_path, monkeypatch):
     """Three pd rows in one chunk; the third has destabilizing attitude gains (a test hook)."""
     from mjx_quadarm.single import run
@@ -169,6 +256,7 @@ def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_pa
             np.testing.assert_allclose(res[col].iloc[i], single[col], rtol=1e-4, atol=2e-6, err_msg=col)  # stretch ~1e-5 m: float32 ulps
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_a_seed_reproduces_exactly(tmp_path):
     text = MC_SPEC.replace("chunk_size = 2", "chunk_size = 1").replace("m_p = [0.10, 0.50]", "m_p = [0.24]")
     a = engine.sweep(spec.parse(text.replace("seeds = 2", "seeds = 3")), tmp_path / "a", progress=False).rows
@@ -188,6 +276,7 @@ def mc_reference(tmp_path_factory):
     return path, engine.sweep(spec.load(path), d / "ref", progress=False).rows
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_kill_9_then_rerun_equals_an_uninterrupted_run(tmp_path, mc_reference, capsys):
     path, ref = mc_reference
     out = tmp_path / "out"
@@ -211,6 +300,7 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(tmp_path, mc_reference, c
     assert "nothing to do" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_four_cpu_devices_give_the_rows_of_one(tmp_path, mc_reference):
     path, ref = mc_reference
     out = tmp_path / "out4"
@@ -227,6 +317,7 @@ def test_four_cpu_devices_give_the_rows_of_one(tmp_path, mc_reference):
     np.testing.assert_allclose(a[num].to_numpy(float), b[num].to_numpy(float), rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_memory_budget_too_small_is_one_line_exit_2(tmp_path, capsys):
     p = _write(tmp_path, BASE.replace("chunk_size = 4", "chunk_size = 4\nmemory_budget_mb = 0.001"))
     assert cli.main(["sweep", str(p), "--out", str(tmp_path / "out"), "--no-progress"]) == 2

@@ -54,7 +54,8 @@ def test_two_null_directions_change_no_equation_and_eleven_combinations_are_iden
     q = np.concatenate([rng.normal(0, 1, (n, 3)), rng.uniform(-0.8, 0.8, (n, 3)), rng.uniform(-3, 3, (n, 1)),
                         rng.uniform(-1, 1, (n, 3))], axis=1)
     qd, qdd, u = rng.normal(0, 2, (n, 10)), rng.normal(0, 5, (n, 10)), rng.normal(0, 1, (n, 6))
-    A, _ = jax.vmap(sysid.regression_rows, in_axes=(None, 0, 0, 0, 0))(v, *(jnp.asarray(x) for x in (q, qd, qdd, u)))
+    rows_of = jax.jit(jax.vmap(sysid.regression_rows, in_axes=(None, 0, 0, 0, 0)))  # (eager dispatch is slow)
+    A, _ = rows_of(v, *(jnp.asarray(x) for x in (q, qd, qdd, u)))
     A = np.asarray(A)  # (n, 10, 13)
     C_null = sysid.combination_matrix(sysid.NULL_DIRECTIONS)
     for d in C_null:
@@ -67,6 +68,7 @@ def test_two_null_directions_change_no_equation_and_eleven_combinations_are_iden
     assert np.linalg.matrix_rank(np.vstack([C_base, C_null])) == 13
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_sysid_recovers_perturbed_parameters_on_noise_free_data_and_hybrid_beats_theory_with_noise(flights_spec):
     """Issue 7's acceptance on the tendon plant: noise-free (rows weighted by their residuals), the masses within
     1 % and every identifiable inertia (the seven base combinations; the individual link inertias
@@ -150,6 +152,7 @@ model = "MODEL"
 """
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_identified_and_hybrid_models_reach_the_controller_in_sweeps(tmp_path, capsys):
     from mjx_quadarm.sweep import engine, spec
 

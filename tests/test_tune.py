@@ -127,6 +127,7 @@ def test_run_tuned_needs_a_gains_file_and_pd_refuses_one(tmp_path, capsys):
     assert "gains:" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 # ---------------------------------------------------------------------------------------------- sweeps
 def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     """The `tuned` variant is the mcg law with the file's gains: Table 4's give the mcg rows bit for bit;

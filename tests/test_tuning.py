@@ -51,6 +51,7 @@ def test_map_is_differentiable():
     assert all(np.any(np.asarray(x) != 0) for x in grads)
 
 
+@pytest.mark.slow  # reverse mode through the float64 loop: about 5 min on 2 cores (CI's budget)
 def test_window_loss_gradient_matches_central_differences_and_adam_lowers_it(x64):
     """Float64, rigid plant, one window of 60 steps of the figure-8 take-off (mcg/coop).
 

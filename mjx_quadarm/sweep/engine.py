@@ -28,11 +28,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from .. import interrupt
 from ..errors import SpecError
 from . import program as P
 from .plan import Chunk, plan_chunks
 from .spec import SweepSpec, load
-from .store import chunk_path, check_out_for, load_rows, provenance, spec_hash, write_chunk
+from .store import (check_out_for, chunk_path, finished_chunks, load_rows, lock, provenance,
+                    remove_stale_temporaries, spec_hash, write_chunk)
 
 
 class SweepResult(NamedTuple):
@@ -56,25 +58,34 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     t_start = time.perf_counter()
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
-    out = Path(out)
-    rows = check_out_for(spec, out, _rows)
-    chunks = plan_chunks(rows, spec.chunk_size)
-    h = spec_hash(spec)
-    pid = jax.process_index() if process_index is None else process_index
-    npr = jax.process_count() if process_count is None else process_count
-    mine = [c for c in chunks if c.index % npr == pid and not chunk_path(out, c.index).exists()]
+    local = jax.local_devices()
+    if devices is not None:  # checked before anything is written
+        if not 1 <= devices <= len(local):
+            raise SpecError(f"devices: {devices} requested, {len(local)} local devices present")
+        local = local[:devices]
+    with lock(out) as out:
+        remove_stale_temporaries(out)
+        rows = check_out_for(spec, out, _rows)
+        chunks = plan_chunks(rows, spec.chunk_size)
+        h = spec_hash(spec)
+        pid = jax.process_index() if process_index is None else process_index
+        npr = jax.process_count() if process_count is None else process_count
+        done = finished_chunks(out, [c for c in chunks if c.index % npr == pid], h)
+        mine = [c for c in chunks if c.index % npr == pid and c.index not in done]
+        if mine and spec.has_tuned and spec.tuned_gains is None:
+            raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm sweep "
+                            "(mjx_quadarm.commands.sweep), which tunes first")
+        steps_done, sim_time, n_programs = _run_chunks(spec, rows, mine, h, local, out, progress)
     n_todo = int(sum(len(c.rows) for c in mine))
-    steps_done = 0
-    if mine and spec.has_tuned and spec.tuned_gains is None:
-        raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm sweep "
-                        "(mjx_quadarm.commands.sweep), which tunes first")
-    sim_time, n_programs = 0.0, 0
+    return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time,
+                       n_programs)
+
+
+def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress: bool):
+    """Compile the program and run the chunks ``mine``: ``(steps, run seconds, programs compiled)``."""
+    steps_done, sim_time, n_programs = 0, 0.0, 0
+    n_todo = int(sum(len(c.rows) for c in mine))
     if mine:
-        local = jax.local_devices()
-        if devices is not None:
-            if not 1 <= devices <= len(local):
-                raise SpecError(f"devices: {devices} requested, {len(local)} local devices present")
-            local = local[:devices]
         budget = spec.memory_budget_mb * 2**20 if spec.memory_budget_mb > 0 else P.device_memory_budget(local)
         plant = P.plant_for(spec)
         prov = provenance(h, local)
@@ -84,7 +95,8 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
             want = min(want, P.CPU_MAX_BATCH * len(local))
         bar.set_description(f"{spec.name} compiling")
         comp = P.compile_program(plant, spec, P.row_inputs(rows.iloc[:1], spec.tuned_gains, spec.sysid_models), local,
-                               want, budget)
+                                 want, budget)
+        interrupt.check()  # a SIGINT while compiling stops here, between jit calls
         n_programs = 1 if comp.new else 0
         msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant.value} plant "
                f"({len(rows)} rows of {rows['scenario'].nunique()} scenarios and "
@@ -95,6 +107,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         bar.set_description(spec.name)
         try:
             for c in mine:
+                interrupt.check()
                 t0 = time.perf_counter()
                 n_steps = _run_chunk(comp, rows.loc[c.rows], spec, prov, out, c)
                 dt = time.perf_counter() - t0
@@ -106,8 +119,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
                 bar.set_postfix_str(f"{steps_done / sim_time:.3g} steps/s")
         finally:
             bar.close()
-    return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time,
-                       n_programs)
+    return steps_done, sim_time, n_programs
 
 
 def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, chunk: Chunk) -> int:

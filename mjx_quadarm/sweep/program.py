@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import estimation
+from .. import estimation, interrupt
 from .. import metrics
 from .. import montecarlo as mcarlo
 from .. import trajectories as traj
@@ -260,6 +260,7 @@ def run_batch(comp: Compiled, mc, inputs) -> tuple:
                     out_shardings=carry_shardings)()
     out = None
     for k0 in range(0, max(n_max, 1), comp.program.segment_steps):
+        interrupt.check()  # between segments: a Ctrl-C loses at most this chunk's work
         out = comp.fn(mc, args, carry, np.int32(k0))
         carry = out.carry
     out = jax.device_get(out)

@@ -47,6 +47,8 @@ from ..params import nominal_params
 ESTIMATORS = ("none", "rls")
 MODELS = ("nominal", "identified", "hybrid")
 MAX_ROWS = 5_000_000  # the expanded row table itself must fit in host memory
+L_P_MAX = 5.0  # [m] longest cable a spec or run may ask for (the paper's grid: 0.5-2.0 m)
+MAX_SEED = 2**31 - 1  # seeds and base seeds are int32 leaves of the batch (no aliasing)
 
 
 @dataclass(frozen=True)
@@ -195,7 +197,14 @@ def _list(x, path: str, item, allow_scalar=True) -> list:
             raise SpecError(f"{path}: must be a list, got {x!r}")
     if not x:
         raise SpecError(f"{path}: empty grid")
-    return [item(v, f"{path}[{i}]") for i, v in enumerate(x)]
+    vals = [item(v, f"{path}[{i}]") for i, v in enumerate(x)]
+    seen = set()
+    for i, v in enumerate(vals):
+        key = tuple(v) if isinstance(v, list) else v
+        if key in seen:
+            raise SpecError(f"{path}[{i}]: duplicate value {x[i]!r} (each grid value would run twice)")
+        seen.add(key)
+    return vals
 
 
 def _mass(x, path):
@@ -214,6 +223,8 @@ def _length(x, path):
     v = _number(x, path)
     if v <= 0:
         raise SpecError(f"{path}: cable length must be positive, got {v} m")
+    if v > L_P_MAX:
+        raise SpecError(f"{path}: cable length {v:g} m is longer than the {L_P_MAX:g} m the model is meant for")
     return v
 
 
@@ -255,13 +266,24 @@ def _seeds(x, path) -> tuple[int, ...]:
         if not x:
             raise SpecError(f"{path}: empty list of seeds")
         seeds = tuple(_int(s, f"{path}[{i}]") for i, s in enumerate(x))
+        if max(seeds) > MAX_SEED:
+            raise SpecError(f"{path}: seeds must be at most {MAX_SEED}, got {max(seeds)}")
         if len(set(seeds)) != len(seeds):
             raise SpecError(f"{path}: seeds repeat")
         return seeds
     n = _int(x, path)
     if n < 1:
         raise SpecError(f"{path}: the number of seeds must be at least 1, got {n}")
+    if n > MAX_ROWS:  # before building the tuple
+        raise SpecError(f"{path}: {n:,} seeds exceed the {MAX_ROWS:,} rollouts one sweep may hold in memory")
     return tuple(range(n))
+
+
+def _base_seed(x, path) -> int:
+    v = _int(x, path)
+    if v > MAX_SEED:
+        raise SpecError(f"{path}: must be at most {MAX_SEED} (an int32 key), got {v}")
+    return v
 
 
 def _nonneg(x, path):
@@ -312,9 +334,12 @@ def _experiment(t: dict, path: str, default_seeds) -> Experiment:
     if "horizon_s" in t:
         horizon = _number(t["horizon_s"], f"{path}.horizon_s")
         for v in sorted({p[2] for p in points}):
-            t0 = float(traj.window(scenario, traj.make_params(scenario, v))[0])
+            t0, t1 = (float(x) for x in traj.window(scenario, traj.make_params(scenario, v)))
             if horizon <= t0:
                 raise SpecError(f"{path}.horizon_s: {horizon} s ends before the evaluation window starts at {t0:g} s")
+            if horizon > t1 + 1e-9:
+                raise SpecError(f"{path}.horizon_s: {horizon} s is past the end of the {scenario.value} scenario "
+                                f"({t1:g} s at {v:g} m/s)")
     estimator = t.get("estimator", "none")
     if estimator not in ESTIMATORS:
         raise SpecError(f"{path}.estimator: unknown estimator {estimator!r}; choose from {', '.join(ESTIMATORS)}")
@@ -393,7 +418,7 @@ def _tune(t, sweep_base_seed: int) -> TuneSpec:
             raise SpecError(f"{path}.points: missing")
         sets.append(TrainSet(scen, _points(tr["points"], f"{path}.points")))
     return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, _seeds(g["seeds"], "tune.seeds"),
-                    _int(t.get("base_seed", sweep_base_seed + 1), "tune.base_seed"), k0, weights, tuple(sets))
+                    _base_seed(t.get("base_seed", (sweep_base_seed + 1) % (MAX_SEED + 1)), "tune.base_seed"), k0, weights, tuple(sets))
 
 
 def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
@@ -490,7 +515,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
             raise SpecError(f"{path}.name: two experiments are named {name!r}")
         names.add(name)
         experiments.append(_experiment({**t, "name": name}, path, seeds))
-    base_seed = _int(sw.get("base_seed", 0), "sweep.base_seed")
+    base_seed = _base_seed(sw.get("base_seed", 0), "sweep.base_seed")
     tune = _tune(doc["tune"], base_seed) if "tune" in doc else None
     gains_path, tuned_gains = None, None
     if "gains" in sw:
@@ -526,9 +551,11 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
 def read_spec_text(path: str | Path) -> str:
     """The text of a spec file; ``SpecError`` in one line if it cannot be read."""
     try:
-        return Path(path).read_text()
+        return Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise SpecError(f"spec: cannot read {path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise SpecError(f"spec: {path} is not UTF-8 text (byte {e.start}); TOML files are UTF-8") from None
 
 
 def load(path: str | Path) -> SweepSpec:

@@ -1,0 +1,156 @@
+"""Fault injection: a sweep killed (SIGKILL) at random moments, then resumed, ends with exactly the
+rows of a run that was never interrupted, and ``pandas.read_parquet(DIR/rows)`` works after every
+kill; SIGINT while compiling exits 130 with the resume message, never a segfault.
+
+The CI-sized kill loop runs the real command line, commands, folder lock, manifest, chunk plan,
+stale-temporary cleanup, chunk checks and atomic writes in child processes, with the compiled
+program replaced by a stand-in (``_FAKE``: a short sleep for "compiling", deterministic rows per
+chunk, a write that pauses between its temporary and the rename, so kills land during writes
+too). The physics is not what can break here, and a real program costs a minute to compile on 2
+cores; the ``slow`` variant kills the real program.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+SPEC = """
+[sweep]
+name = "faults"
+plant = "tendon"
+seeds = 2
+chunk_size = 2
+[montecarlo]
+sigma_mass = 0.05
+sigma_inertia = 0.0
+sigma_length = 0.0
+[[experiment]]
+name = "e"
+scenario = "figure8"
+controllers = ["pd", "mcg/coop"]
+m_p = [0.10, 0.24, 0.50]
+l_p = [1.15]
+speed = [1.5]
+horizon_s = 4.05
+"""
+
+# The child: the real CLI with the compiled program replaced (see the module docstring).
+_FAKE = r"""
+import os, sys, time
+import pandas as pd
+from mjx_quadarm import cli
+from mjx_quadarm.sweep import engine, program, store
+
+def compile_program(plant, spec, sample, devices, batch, budget):
+    time.sleep(0.5)  # "compiling"
+    return program.Compiled(None, None, batch, None, None, 0, 0.5, True)
+
+def run_chunk(comp, rows, spec, prov, out, chunk):
+    time.sleep(0.2)  # "simulating"
+    df = rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True)
+    df["rms_error_m"] = 0.01 * df["m_p"] + 1e-3 * df["seed"] + 1e-4 * df["row"]
+    df["max_swing_deg"] = 10.0 * df["m_p"]
+    df["status"] = "ok"
+    df["config_hash"] = prov["config_hash"]
+    df["chunk"] = chunk.index
+    store.write_chunk(df, store.chunk_path(out, chunk.index))
+    return int(rows["n_steps"].sum())
+
+real_replace = os.replace
+def slow_replace(src, dst):  # a window between the temporary and the rename, for kills to land in
+    if str(src).endswith(".tmp") and "chunk-" in str(src):
+        time.sleep(0.3)
+    return real_replace(src, dst)
+
+program.compile_program = compile_program
+program.plant_for = lambda spec: None
+engine._run_chunk = run_chunk
+store.os.replace = slow_replace
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def _child(args, fake=True, **popen):
+    env = dict(os.environ, QUADARM_CACHE_DIR=os.environ.get("QUADARM_TEST_CACHE", ""))
+    cmd = [sys.executable, "-c", _FAKE, *args] if fake else [sys.executable, "-m", "mjx_quadarm.cli", *args]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def _rows(out: Path) -> pd.DataFrame:
+    df = pd.read_parquet(out / "rows")  # the README's reader, on the folder itself
+    return df.sort_values("row").reset_index(drop=True)
+
+
+def _results(df: pd.DataFrame) -> pd.DataFrame:
+    drop = {"wall_time_s", "chunk_wall_time_s", "git_commit"}
+    return df[[c for c in df.columns if c not in drop]]
+
+
+def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple):
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC)
+    ref = tmp_path / "ref"
+    p = _child(["sweep", str(spec), "--out", str(ref), "--no-progress"], fake)
+    out_, err = p.communicate(timeout=1200)
+    assert p.returncode == 0, err
+    want = _rows(ref)
+    assert len(want) == 12
+    out = tmp_path / "out"
+    rng = np.random.default_rng(2026)
+    kills = 0
+    for i in range(iterations):
+        p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
+        # random moments over a whole run: starting, compiling, between chunks, during a write
+        time.sleep(float(rng.uniform(*window_s)))
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+            kills += 1
+        p.communicate(timeout=600)
+        assert p.returncode in (0, -signal.SIGKILL), p.returncode
+        if (out / "rows").exists() and any((out / "rows").glob("chunk-*.parquet")):
+            _rows(out)  # readable after every kill (temporaries are hidden)
+    assert kills >= iterations // 2, f"only {kills} of {iterations} runs were killed: widen the window"
+    p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
+    _, err = p.communicate(timeout=1200)
+    assert p.returncode == 0, err
+    pd.testing.assert_frame_equal(_results(_rows(out)), _results(want))
+    assert not list((out / "rows").glob("*.tmp")) and not list(out.glob("_*.tmp"))
+
+
+def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):
+    """12 kills at seeded random moments of the stand-in program (about 1 min on 2 cores)."""
+    _kill_loop(tmp_path, fake=True, iterations=12, window_s=(3.0, 10.0))
+
+
+@pytest.mark.slow  # the real program: a compile (cached after the first) and 4,050 steps a chunk
+def test_sigkill_the_real_program_then_resume_equals_a_clean_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("QUADARM_TEST_CACHE", str(tmp_path / "xla-cache"))
+    _kill_loop(tmp_path, fake=False, iterations=10, window_s=(2.0, 60.0))
+
+
+@pytest.mark.parametrize("second", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["twice", "once"])
+def test_sigint_while_compiling_exits_130_with_the_resume_message(tmp_path, second):
+    """The real program, no compile cache: SIGINT 10 s in (tracing or compiling). Once: it stops
+    right after compiling, between jit calls (slow: it waits for the compile); twice: at once.
+    Never a segfault (-11 / 139)."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC)
+    out = tmp_path / "out"
+    p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake=False)
+    time.sleep(10.0)
+    assert p.poll() is None, p.communicate()
+    p.send_signal(signal.SIGINT)
+    if second:
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 130, (p.returncode, err)
+    assert "rerun the same command to resume" in err and "Traceback" not in err
+    assert not list(out.glob("rows/chunk-*.parquet"))  # stopped before any chunk ran
