@@ -14,6 +14,7 @@ from pathlib import Path
 from analysis.summary import format_table, summary
 
 from . import interrupt
+from .outdir import check_writable
 from .versions import MujocoPairError, check_mujoco_pair
 
 
@@ -338,6 +339,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return 2
     try:
+        if getattr(args, "out", None):  # every output folder, before any compute
+            try:
+                check_writable(args.out)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
         return args.func(args)
     except UsageError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)

@@ -14,7 +14,7 @@ from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_
 from .mjcf import PlantKind
 from .params import nominal_params, thrust_bounds
 from .sweep.spec import L_P_MAX
-from .sweep.store import check_writable
+from .outdir import check_writable
 
 RECORD_EVERY = 10  # steps between time-series samples (100 Hz at dt = 1 ms)
 
@@ -50,6 +50,12 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
     if speed is not None and (not np.isfinite(speed) or speed <= 0):
         raise ValueError(f"speed: must be a positive number, got {speed} m/s")
     return scenario, controller, mode, plant
+
+
+def row_k_coup(controller: str, mode: str, k_coup: float) -> float:
+    """The ``k_coup`` a run's row records: 0 where the law has no coupling (``pd``, ``mcg/none``),
+    as in a sweep's rows; a ``tuned`` run keeps its gains file's."""
+    return 0.0 if (mode == "none" and controller not in VARIANTS) else float(k_coup)
 
 
 def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: str | Path | None):
@@ -108,8 +114,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         raise ValueError(f"model: {model!r} needs --sysid (a quadarm sysid folder)")
     if out is not None:
         check_writable(out)  # before the simulation, not after it
-    if mode == "none" and controller not in VARIANTS:
-        k_coup = 0.0  # no coupling without swing compensation: the row says 0, as a sweep's row does
+    k_coup = row_k_coup(controller, mode, k_coup)
     t_start = time.perf_counter()
     params = nominal_params(mass, length)
     ctrl_model = params.vehicle

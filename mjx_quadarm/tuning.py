@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import interrupt
 from .controllers import LAWS, MCGGains, mode_index
 from .loop import Loop, Row, default_extras
 from .params import VehicleParams
@@ -251,6 +252,7 @@ def optimize(value_and_grad, raw0: TunableParams, optimizer, n_steps: int, log=N
     best, best_loss = raw0, np.inf
     history = []
     for i in range(n_steps + 1):
+        interrupt.check()  # a Ctrl-C stops between optimizer steps (quadarm tune, sweeps with [tune])
         t0 = time.perf_counter()
         (value, aux), grads = value_and_grad(raw)
         gnorm = float(global_norm(grads))

@@ -29,6 +29,7 @@ import pyarrow.parquet as pq
 
 from .. import __version__
 from ..errors import SpecError
+from ..outdir import check_writable
 from ..io import config_hash, git_commit
 from .plan import plan_chunks
 from .spec import SweepSpec, expand
@@ -171,25 +172,6 @@ def load_rows(out: str | Path):
 
 
 # ---------------------------------------------------------------------------------------------- the folder
-def check_writable(out: str | Path, what: str = "out") -> Path:
-    """``out`` as a folder this process can write, created if missing; else ``SpecError`` naming ``what``
-    (before any compute: an existing file, a path under a file, a read-only filesystem)."""
-    out = Path(out)
-    for parent in [out, *out.parents]:
-        if parent.exists() and not parent.is_dir():
-            raise SpecError(f"{what}: {parent} is a file, not a folder; choose another --{what}")
-        if parent.exists():
-            break
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f"_write-test.{os.getpid()}.tmp"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise SpecError(f"{what}: {out} is not writable ({e.strerror or type(e).__name__})") from None
-    return out
-
-
 _HELD: dict = {}  # folder -> open lock file of this process
 
 
