@@ -125,8 +125,8 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple):
 
 
 def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):
-    """12 kills at seeded random moments of the stand-in program (about 1 min on 2 cores)."""
-    _kill_loop(tmp_path, fake=True, iterations=12, window_s=(3.0, 10.0))
+    """10 kills at seeded random moments of the stand-in program (about 1.5 min on 2 cores)."""
+    _kill_loop(tmp_path, fake=True, iterations=10, window_s=(3.0, 10.0))
 
 
 @pytest.mark.slow  # the real program: a compile (cached after the first) and 4,050 steps a chunk

@@ -23,12 +23,14 @@ def test_tendon_hanging_at_rest():
     assert stretch.figure <= 1e-3, stretch
 
 
+@pytest.mark.slow  # quadarm validate runs the same check; CI's budget
 def test_slack_cable_pushes_nothing():
     force, fall = V.check_tendon_slack()
     assert force.passed, force
     assert fall.passed, fall
 
 
+@pytest.mark.slow  # quadarm validate runs the same check; CI's budget
 def test_hover_rotor_speeds_hold_rigid_plant():
     c = V.check_hover(duration=5.0)
     assert c.figure <= 1e-3, c
