@@ -93,12 +93,16 @@ def _results(df: pd.DataFrame) -> pd.DataFrame:
     return df[[c for c in df.columns if c not in drop]]
 
 
-def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple):
+def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0.9)):
+    """``iterations`` runs, each SIGKILLed after a random fraction (``window_s``) of the clean run's
+    time (start-up, compiling, chunks and writes alike), then one run to the end."""
     spec = tmp_path / "s.toml"
     spec.write_text(SPEC)
     ref = tmp_path / "ref"
+    t0 = time.perf_counter()
     p = _child(["sweep", str(spec), "--out", str(ref), "--no-progress"], fake)
     out_, err = p.communicate(timeout=1200)
+    t_run = time.perf_counter() - t0  # kills are drawn over this machine's own run time
     assert p.returncode == 0, err
     want = _rows(ref)
     assert len(want) == 12
@@ -108,7 +112,7 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple):
     for i in range(iterations):
         p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
         # random moments over a whole run: starting, compiling, between chunks, during a write
-        time.sleep(float(rng.uniform(*window_s)))
+        time.sleep(float(rng.uniform(*window_s)) * t_run)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             kills += 1
@@ -126,13 +130,13 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple):
 
 def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):
     """10 kills at seeded random moments of the stand-in program (about 1.5 min on 2 cores)."""
-    _kill_loop(tmp_path, fake=True, iterations=10, window_s=(3.0, 10.0))
+    _kill_loop(tmp_path, fake=True, iterations=10)
 
 
 @pytest.mark.slow  # the real program: a compile (cached after the first) and 4,050 steps a chunk
 def test_sigkill_the_real_program_then_resume_equals_a_clean_run(tmp_path, monkeypatch):
     monkeypatch.setenv("QUADARM_TEST_CACHE", str(tmp_path / "xla-cache"))
-    _kill_loop(tmp_path, fake=False, iterations=10, window_s=(2.0, 60.0))
+    _kill_loop(tmp_path, fake=False, iterations=10, window_s=(0.02, 0.9))
 
 
 @pytest.mark.parametrize("second", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["twice", "once"])
