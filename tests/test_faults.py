@@ -99,9 +99,12 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
     spec = tmp_path / "s.toml"
     spec.write_text(SPEC)
     ref = tmp_path / "ref"
-    t0 = time.perf_counter()
     p = _child(["sweep", str(spec), "--out", str(ref), "--no-progress"], fake)
-    out_, err = p.communicate(timeout=1200)
+    _, err = p.communicate(timeout=1200)
+    assert p.returncode == 0, err
+    t0 = time.perf_counter()  # a second clean run, with the compile cache warm, times a resumed run
+    p = _child(["sweep", str(spec), "--out", str(tmp_path / "warm"), "--no-progress"], fake)
+    _, err = p.communicate(timeout=1200)
     t_run = time.perf_counter() - t0  # kills are drawn over this machine's own run time
     assert p.returncode == 0, err
     want = _rows(ref)
