@@ -17,6 +17,8 @@ from . import load, plots
 from .summary import format_table, summary
 from .tables import Table, build_tables, improvement, write_tables
 
+ARM_L2 = 0.0589  # link 2 [m] (Table 3): the arm's reach at the hook
+
 
 def _verdict(lo: float, hi: float, c_lo: float, c_hi: float) -> str:
     if not (np.isfinite(lo) and np.isfinite(hi)):
@@ -83,12 +85,29 @@ def claims(tables: dict[int, Table]) -> list[str]:
                 order.append(f"Table 9 {short.split(' [')[0].lower()}: coop < uav < arm in {int(ok.sum())} of {len(d)} rows")
     if 7 in tables:
         d = _ours(tables[7], column="Max swing [deg]").set_index("row")["mean"]
-        if {"MCG-FBL No Arm", "MCG-FBL With Arm"} <= set(d.index):
-            a, b = d["MCG-FBL With Arm"], d["MCG-FBL No Arm"]
-            rel = "≈" if abs(a - b) < 0.005 else ("<" if a < b else ">")
-            order.append(f"Table 7 max swing: coop {a:.2f} deg {rel} uav {b:.2f} deg (difference {a - b:+.2g} deg)")
+        names = {"coop": "MCG-FBL With Arm", "uav": "MCG-FBL No Arm", "none": "MCG-FBL no compensation"}
+        if set(names.values()) <= set(d.index):
+            v = {k: d[n] for k, n in names.items()}
+            sign = lambda a, b: "≈" if abs(a - b) < 0.005 else ("<" if a < b else ">")  # noqa: E731
+            order.append(f"Table 7 max swing: coop {v['coop']:.2f} deg {sign(v['coop'], v['uav'])} uav "
+                         f"{v['uav']:.2f} deg {sign(v['uav'], v['none'])} none {v['none']:.2f} deg (coop − uav "
+                         f"{v['coop'] - v['uav']:+.2g} deg, {improvement(v['uav'], v['coop']):.1f} % below uav; the "
+                         f"paper: 21 %)")
     lines.append("**Cooperative better than UAV-only better than arm-only:** " +
                  ("; ".join(order) + "." if order else "not measured (no experiment `table7` or `table9`)."))
+    # 3b. arm-only feasibility, Table 7's arm row (Fig. 5e/f's envelope)
+    if 7 in tables:
+        d = _ours(tables[7], column_prefix="max_").set_index(["row", "column"])["mean"]
+        rows = [r for r in ("MCG-FBL arm only", "MCG-FBL With Arm") if (r, "max_alpha2_rad") in d.index]
+        if rows:
+            parts = [f"{r}: |α2| ≤ {d[(r, 'max_alpha2_rad')]:.3f} rad, |τ1| ≤ {d[(r, 'max_tau_a1_nm')]:.3f}, "
+                     f"|τ2| ≤ {d[(r, 'max_tau_a2_nm')]:.3f} N·m" for r in rows]
+            inside = all(d[(r, "max_alpha2_rad")] <= 0.4 and max(d[(r, "max_tau_a1_nm")], d[(r, "max_tau_a2_nm")]) <= 0.2
+                         for r in rows)
+            reach = ARM_L2 * np.sin(0.4)
+            lines.append("**Arm channel feasible within ±0.4 rad and ±0.2 N·m (Fig. 5e/f):** " + "; ".join(parts)
+                         + f" (means of the per-rollout maxima) — {'agrees' if inside else 'disagrees'}. At 0.4 rad "
+                         f"the 5.9-cm link moves the hook {100 * reach:.1f} cm.")
     # 4. mass invariance of mcg, Table 8 at l_p = 1.15
     if 8 in tables:
         d = _ours(tables[8], column_prefix="")
@@ -129,8 +148,8 @@ def write_report(sweep_dir: str | Path) -> Path:
              "## Where the paper's claims hold in these numbers", ""]
     lines += [f"- {c}" for c in claims({t.number: t for t in tables})]
     lines += ["", "Our readings where the paper is silent, and the likely causes of the disagreements (gains the "
-              "paper does not give, the WLS allocation that puts the coop correction on the platform, the "
-              "figure-8 entry transient), are in `docs/controllers.md`; the Monte-Carlo model is in `docs/sweeps.md`."]
+              "paper does not give, the arm's reach, the literal WLS that puts the correction on the platform), "
+              "are in `docs/controllers.md`, claim by claim; the Monte-Carlo model is in `docs/sweeps.md`."]
     lines += ["", "## Tables", ""]
     if not tables:
         lines.append("No experiment named `table5` … `table9` in this sweep.")

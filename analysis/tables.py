@@ -67,6 +67,8 @@ class Cell:
 def cell(rows: pd.DataFrame, metric: str, n_expected: int | None = None) -> Cell:
     """Mean and 95 % interval of ``metric`` over ``rows`` (one cell's rollouts), diverged ones left out."""
     n_exp = len(rows) if n_expected is None else n_expected
+    if metric not in rows:  # rows of an older sweep without this column
+        return Cell(n_expected=max(n_exp, len(rows)))
     ok = rows[rows["status"] != "diverged"]
     vals = ok[metric].astype(float).to_numpy()
     vals = vals[np.isfinite(vals)]
@@ -249,15 +251,32 @@ def table6(b: _Builder) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+TABLE7_ROWS = (("PD No Arm", "pd", "none"), ("MCG-FBL no compensation", "mcg", "none"),
+               ("MCG-FBL No Arm", "mcg", "uav"), ("MCG-FBL With Arm", "mcg", "coop"),
+               ("MCG-FBL literal eq. 31 (wls)", "mcg", "wls"), ("MCG-FBL arm only", "mcg", "arm"))
+OPTIONAL_ROWS = (("mcg", "wls"), ("mcg", "arm"))  # shown when the sweep has them
+TABLE7_PAPER = {("mcg", "none"): 6}  # the paper's Table 6 row at 1.5 m/s is the same setting
+
+
 def table7(b: _Builder) -> pd.DataFrame:
+    """Table 7's three rows plus mcg/none (Table 6's MCG row at 1.5 m/s, SPEC 5) and mcg/wls (the literal
+    eq. 31 on all eight columns, the first implementation's coop), then any tuned rows; the figure-8's
+    entry peaks (the 2-s speed ramp, SPEC 6) beside the window's."""
     out = []
-    variants = [("PD No Arm", "pd", "none"), ("MCG-FBL No Arm", "mcg", "uav"), ("MCG-FBL With Arm", "mcg", "coop")]
+    variants = [v for v in TABLE7_ROWS if v[1:] not in OPTIONAL_ROWS or b.has(*v[1:])]
     variants += [(f"Tuned MCG-FBL {m} (ours)", "tuned", m) for m in ("uav", "coop") if b.has("tuned", m)]
     for label, c, m in variants:
         rec = {"Control approach": label}
+        table = TABLE7_PAPER.get((c, m), 7)
         for metric, short, fmt in (("rms_error_m", "RMS error [m]", ".3f"), ("max_swing_deg", "Max swing [deg]", ".2f")):
             rec[f"{short} (ours)"] = b.ours(label, short, c, m, metric).text(fmt)
-            rec[f"{short} (paper)"] = _fmt(b.theirs(label, short, paper_value(b.paper, 7, c, m, metric)), "g")
+            pv = paper_value(b.paper, table, c, m, metric, speed=1.5 if table == 6 else None)
+            rec[f"{short} (paper)"] = _fmt(b.theirs(label, short, pv), "g")
+        for metric, short, fmt in (("entry_max_swing_deg", "Entry max swing [deg]", ".2f"),
+                                   ("entry_max_error_m", "Entry max error [m]", ".3f")):
+            rec[f"{short} (ours)"] = b.ours(label, short, c, m, metric).text(fmt)
+        arm = [b.ours(label, k, c, m, k) for k in ("max_alpha2_rad", "max_tau_a1_nm", "max_tau_a2_nm")]
+        rec["max (|α2| [rad], |τ1|, |τ2| [N·m]) (ours)"] = "(" + ", ".join(_fmt(a.mean, ".3f") for a in arm) + ")"
         att = [b.ours(label, k, c, m, k) for k in ("max_roll_deg", "max_pitch_deg", "max_yaw_deg")]
         rec["(φ, θ, ψ) max [deg] (ours)"] = "(" + ", ".join(_fmt(a.mean, ".2f") for a in att) + ")"
         rec["(φ, θ, ψ) max [deg] (paper)"] = "(" + ", ".join(
@@ -340,6 +359,11 @@ def build_tables(rows: pd.DataFrame, manifest: dict | None = None, paper: pd.Dat
         notes = []
         if n == 9:
             notes.append("Each cell: ours (mean ± 95 % interval) and the paper's value in parentheses.")
+        if n == 7:
+            notes.append("mcg/none's paper values are Table 6's MCG row at 1.5 m/s (the same setting). mcg/wls is the "
+                         "literal reading of eq. 31 (all eight columns, W = M_uu^-1): it puts ~98 % of the correction "
+                         "on translation, so it shows what the equation does, not the paper's arm. Entry: the 2-s "
+                         "speed ramp before the window (SPEC 6); the paper gives no ramp.")
         if n == 8 and "estimator" in r and set(r["estimator"]) == {"none"}:
             notes.append("The paper's Table 8 mcg runs with RLS payload estimation; these rows use the nominal model "
                          "(no estimator).")

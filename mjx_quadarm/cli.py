@@ -51,7 +51,8 @@ def _cmd_run(args) -> int:
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
                      args.plant, args.out, seed=args.seed, plot=not args.no_plot, horizon_s=args.horizon,
-                     gains=args.gains, estimator=args.estimator, model=args.model, sysid=args.sysid)
+                     gains=args.gains, estimator=args.estimator, model=args.model, sysid=args.sysid,
+                     rls_acceleration=args.rls_acceleration)
     except ValueError as e:
         raise UsageError(str(e)) from None
     keys = ("status", "rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg",
@@ -260,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "tuned: the gains file's mode)")
     p.add_argument("--gains", default=None, help="gains TOML for --controller tuned (quadarm tune writes one)")
     p.add_argument("--estimator", default="none", help="none | rls (payload-mass RLS feeding the mcg law's model)")
+    p.add_argument("--rls-acceleration", default="rates",
+                   help="the RLS's q_ddot: rates (rate differences) | positions (position second differences)")
     p.add_argument("--sysid", default=None, help="a quadarm sysid folder: fly its Monte-Carlo vehicle --seed")
     p.add_argument("--model", default="nominal", help="the controller's model: nominal | identified | hybrid "
                                                       "(identified and hybrid need --sysid)")

@@ -10,9 +10,13 @@ feed-forward terms, arm held at zero by a joint PD.
 
 ``mcg``: the same position law and attitude command, the SO(3) law with gyroscopic and
 feed-forward terms (eq. 23) turned into desired accelerations ``a_a,d`` of all eight actuated
-coordinates, swing compensation by weighted least squares (eqs. 26-32), and the MCG law
-``u = B_a^+ (M_aa a_comp + M_au q_ddot_u* + C_a + G_a)`` (eqs. 34-37). Our readings where the
-paper is silent (also in ``docs/controllers.md``):
+coordinates, swing compensation in two channels, and the MCG law
+``u = B_a^+ (M_aa a_comp + M_au q_ddot_u* + C_a + G_a)`` (eqs. 34-37). The channels (SPEC 5):
+the platform channel, the WLS of eqs. 29-32 on the platform columns 0:6 of ``M_ua``; the arm
+channel, eq. 11 with joint-1 swing-plane steering (``arm_channel``). Modes ``none``, ``uav``
+(platform), ``arm``, ``coop`` (both) and ``wls`` (the literal eq. 31 on all eight columns with one
+shaping scale, which puts ~98 % of the correction on translation). Our readings where the paper
+is silent (also in ``docs/controllers.md``):
 
 - eq. 28 with its signs restored: ``r = K_D,u q_dot_u + K_P,u q_u - C_u q_dot - G_u``;
 - ``K_P,u = k_Pu (m_p g l_p) I`` and ``K_D,u = 2 zeta_u sqrt(K_P,u m_p l_p^2) I`` from the controller's
@@ -22,10 +26,10 @@ paper is silent (also in ``docs/controllers.md``):
 - the platform-translation part of the correction enters through the thrust direction: the
   corrected ``a_p`` is what the attitude command is built from (a quadrotor realizes horizontal
   acceleration only by tilting), and ``eta_ddot,d`` is recomputed from it;
-- saturation priority (section 5.1): the correction is scaled by the largest ``s`` in [0, 1] that
-  keeps every rotor thrust (under thrust and roll/pitch torque) and both arm torques inside their
-  bounds, and the corrected desired tilt within ``tilt_max`` (the working domain's pi/6), so
-  altitude and attitude come first.
+- saturation priority (section 5.1), per channel (``shaping``): the nominal command is never
+  scaled; the platform correction keeps the largest share that fits rotors, thrust and
+  ``tilt_max`` (the working domain's pi/6); the arm correction, on top of it, the share that fits
+  the arm torques and rotors;
 - ``omega_d`` and its derivative are the feed-forward of the attitude the reference acceleration
   alone demands (exact, by forward-mode AD through the trajectory); feedback adds none.
 """
@@ -42,9 +46,9 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import kinematics as kin
+from . import arm_channel, shaping
 from .attitude import attitude_errors, desired_rotation, hat
-from .actuators import allocation_matrix
-from .params import ActuatorParams, VehicleParams, thrust_bounds
+from .params import ActuatorParams, VehicleParams
 from .registry import Registry
 from .trajectories import Reference
 
@@ -61,22 +65,24 @@ class ControllerName(str, Enum):
 
 
 class SwingMode(str, Enum):
-    """Which columns of ``M_ua`` the swing correction may use (SPEC section 5)."""
+    """Which swing-compensation channels act (SPEC section 5)."""
 
-    NONE = "none"
-    ARM = "arm"  # columns 6:8 (arm joints)
-    UAV = "uav"  # columns 0:6 (platform)
-    COOP = "coop"  # all eight
+    NONE = "none"  # neither channel
+    ARM = "arm"  # the arm channel (eq. 11, joint 1 steered) alone
+    UAV = "uav"  # the platform channel (eqs. 29-32 on columns 0:6) alone: "No Arm" of Table 7
+    COOP = "coop"  # both channels: "With Arm" of Table 7
+    WLS = "wls"  # the literal eq. 31 on all eight columns, one shaping scale (the first reading's coop)
 
 
-MODE_COLUMNS = {
-    SwingMode.NONE: np.zeros(8),
-    SwingMode.ARM: np.r_[np.zeros(6), np.ones(2)],
-    SwingMode.UAV: np.r_[np.ones(6), np.zeros(2)],
-    SwingMode.COOP: np.ones(8),
-}
 SWING_MODES = tuple(m.value for m in SwingMode)  # a row's ``mode`` is its index here (batch data)
-MODE_TABLE = np.stack([MODE_COLUMNS[SwingMode(m)] for m in SWING_MODES])  # (modes, 8) column masks
+#: Per mode: the columns of ``M_ua`` the platform channel's WLS may use (a 0/1 mask of eight).
+PLATFORM_COLUMNS = {
+    SwingMode.NONE: np.zeros(8), SwingMode.ARM: np.zeros(8), SwingMode.UAV: np.r_[np.ones(6), np.zeros(2)],
+    SwingMode.COOP: np.r_[np.ones(6), np.zeros(2)], SwingMode.WLS: np.ones(8),
+}
+PLATFORM_TABLE = np.stack([PLATFORM_COLUMNS[SwingMode(m)] for m in SWING_MODES])  # (modes, 8)
+ARM_CHANNEL_TABLE = np.array([SwingMode(m) in (SwingMode.ARM, SwingMode.COOP) for m in SWING_MODES])
+SINGLE_SCALE_TABLE = np.array([SwingMode(m) is SwingMode.WLS for m in SWING_MODES])
 
 
 def mode_index(mode: SwingMode | str) -> int:
@@ -103,10 +109,16 @@ class MCGGains(NamedTuple):
 
     kp_pos [1/s^2], kd_pos [1/s]; kp_att [N m/rad], kd_att [N m s/rad] (eq. 23, divided by the
     UAV inertia into angular accelerations); kp_arm [1/s^2], kd_arm [1/s] (arm held at zero);
-    swing_stiffness [-] and swing_damping [-] (``K_P,u, K_D,u`` relative to the payload
-    pendulum, see module docstring); k_coup [-] in [0, 1] (eq. 32); eps_wls [-] (eq. 31);
-    svd_tol [-] (eq. 37, threshold relative to sigma_max); tilt_max [rad]: the swing correction
-    may not tilt the desired attitude past this (command shaping, section 5.1).
+    swing_stiffness [-] and swing_damping [-] (the platform channel's ``K_P,u, K_D,u`` relative
+    to the payload pendulum, see module docstring); k_coup [-] in [0, 1] (eq. 32, both channels);
+    eps_wls [-] (eq. 31); svd_tol [-] (eq. 37, threshold relative to sigma_max); tilt_max [rad]:
+    the swing correction may not tilt the desired attitude past this (command shaping, 5.1).
+
+    The arm channel (eq. 11, ``arm_channel``): k_arm [-] in [0, 1], its gain (the channel acts,
+    joint-1 steering included, only where ``k_coup k_arm > 0``); arm_stiffness [-] and arm_damping [-] (eq. 11's ``K_P,u, K_D,u`` relative to
+    the pendulum); kp_hold [1/s^2], kd_hold [1/s] (2,): the arm's hold while the channel acts
+    (joint 1 to its steered angle, joint 2 to zero); steer_swing [rad]: swing amplitude where
+    steering starts (full at twice it); alpha2_max [rad]: joint-2 range the channel may use.
     """
 
     kp_pos: np.ndarray
@@ -121,6 +133,16 @@ class MCGGains(NamedTuple):
     eps_wls: float
     svd_tol: float
     tilt_max: float
+    k_arm: float = 1.0
+    arm_stiffness: float = 0.0
+    arm_damping: float = 0.3
+    kp_hold: np.ndarray = np.array([25.0, 1.0])
+    kd_hold: np.ndarray = np.array([10.0, 2.0])
+    steer_swing: float = float(np.radians(1.0))
+    alpha2_max: float = 0.4
+
+
+ARM_CHANNEL_FIELDS = ("k_arm", "arm_stiffness", "arm_damping", "kp_hold", "kd_hold", "steer_swing", "alpha2_max")
 
 
 def pd_gains() -> PDGains:
@@ -151,9 +173,19 @@ class AttitudeFF(NamedTuple):
 class ControlInfo(NamedTuple):
     """Diagnostics of one control step."""
 
-    delta_norm: jnp.ndarray  # |k_coup * Delta a_a| before shaping
-    shaping: jnp.ndarray  # scale s in [0, 1] kept of the swing correction
+    delta_norm: jnp.ndarray  # |k_coup * Delta a_a| of the platform channel before shaping
+    shaping: jnp.ndarray  # scale s in [0, 1] kept of the platform channel's correction
     R_d: jnp.ndarray  # desired attitude
+    delta_arm: jnp.ndarray  # joint-2 acceleration of the arm channel (eq. 11) before shaping [rad/s^2]
+    shaping_arm: jnp.ndarray  # scale in [0, 1] kept of the arm channel's correction
+    a_cmd: jnp.ndarray  # (8,) actuated accelerations the command realizes on the model [SI]
+
+    @classmethod
+    def nominal(cls, R_d, a_cmd=None) -> "ControlInfo":
+        """No swing correction (``a_cmd`` zero when the law has none to report)."""
+        z = jnp.zeros((), R_d.dtype)
+        a_cmd = jnp.zeros(8, R_d.dtype) if a_cmd is None else a_cmd
+        return cls(z, z + 1.0, R_d, z, z + 1.0, a_cmd)
 
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -177,8 +209,7 @@ def pd_control(gains: PDGains, model: VehicleParams, act: ActuatorParams, ref: R
     tau = -gains.kp_att * e_R - gains.kd_att * w_b
     tau_arm = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
     u = jnp.concatenate([f_T[None], tau, tau_arm])
-    zero = jnp.zeros((), q.dtype)
-    return u, ControlInfo(zero, zero + 1.0, R_d)
+    return u, ControlInfo.nominal(R_d)
 
 
 def regularized_pinv(B, rel_tol):
@@ -275,19 +306,37 @@ def _attitude_accel(gains: MCGGains, model: VehicleParams, R_d, ff: AttitudeFF, 
     return jnp.linalg.solve(Tb, w_dot - Tb_dot @ eta_dot)
 
 
+def _mode_entry(table, mode, dtype):
+    """A mode's entry of a per-mode table: NumPy for a Python int (fixed when traced), else gathered."""
+    if isinstance(mode, (int, np.integer)):
+        return table[int(mode)]
+    return jnp.asarray(table, dtype)[mode]
+
+
 def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd,
             mode=0, terms: dyn.Terms | None = None):
-    """The MCG law (eqs. 23-37) with swing ``mode`` an index of ``SWING_MODES``: a Python int (the
-    branch is chosen when traced) or an int32 array (batch data: the correction is computed and
-    kept only where the mode is not ``none``; ``none`` rows get exactly the nominal command).
-    ``terms``: ``M, C q_dot, G`` of ``model`` at ``(q, q_dot)`` if the caller has them (the loop
-    shares one evaluation with the estimator), else evaluated here."""
+    """The MCG law (eqs. 23-37) with swing ``mode`` an index of ``SWING_MODES``: a Python int (only
+    its channels are traced) or an int32 array (batch data: every channel is computed and each row
+    keeps its own; ``none`` rows get exactly the nominal command). ``terms``: ``M, C q_dot, G`` of
+    ``model`` at ``(q, q_dot)`` if the caller has them (the loop shares one evaluation with the
+    estimator), else evaluated here.
+
+    Channels (SPEC 5): the platform channel corrects the desired actuated accelerations by the WLS
+    of eqs. 29-32 on its mode's columns; the arm channel (``arm_channel``) adds eq. 11's joint-2
+    acceleration and steers joint 1. Each is shaped on its own (``shaping``)."""
     dt = q.dtype
+    concrete = isinstance(mode, (int, np.integer))
     g_vec = model.g * jnp.asarray(E_Z, dt)
     M, h, G = dyn.model_terms(model, q, qd) if terms is None else terms
     M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
     B_pinv = input_pinv(q, gains.svd_tol)
+    arm_mode = _mode_entry(ARM_CHANNEL_TABLE, mode, bool)
     alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
+    if not (concrete and not arm_mode):
+        arm_on = arm_mode & (gains.k_coup * gains.k_arm > 0)
+        theta_r, theta_r_dot = arm_channel.relative_swing(model, ref, ff, q, qd)
+        alpha1_target, _ = arm_channel.steering(gains, model, q, theta_r, theta_r_dot)
+        alpha_dd = jnp.where(arm_on, arm_channel.hold_accel(gains, q, qd, alpha1_target), alpha_dd)
 
     def accel_command(a_p, extra):
         """``a_a,d`` for a position acceleration, plus an attitude/arm correction ``extra`` (5,)."""
@@ -303,61 +352,37 @@ def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Ref
     a_p = _position_accel(gains, ref, q, qd)
     a_nom, R_d = accel_command(a_p, jnp.zeros(5, dt))
     u_nom = law(a_nom)
+    if concrete and int(mode) == 0:
+        return u_nom, ControlInfo.nominal(R_d, a_nom)
     zero = jnp.zeros((), dt)
-    if isinstance(mode, (int, np.integer)) and int(mode) == 0:
-        return u_nom, ControlInfo(zero, zero + 1.0, R_d)
-    cols = jnp.asarray(MODE_TABLE, dt)[mode]
-    kp_u, kd_u = swing_gains(gains, model)
-    r = kd_u * qd[8:] + kp_u * q[8:] - h[8:] - G[8:]  # eq. 28
-    e = M_ua @ a_nom - r  # eq. 29
-    delta = gains.k_coup * wls_correction(M_ua, M_uu, e, cols, gains.eps_wls)
-    a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
-    u_full = law(a_full)
-    s = _shaping_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max)
-    on = jnp.asarray(mode) != 0
-    u = jnp.where(on, u_nom + s * (u_full - u_nom), u_nom)
-    info = ControlInfo(jnp.where(on, _safe_norm(delta), zero), jnp.where(on, s, zero + 1.0),
-                       jnp.where(on, R_d_full, R_d))
-    return u, info
-
-
-def _mcg_control(mode: SwingMode):
-    index = mode_index(mode)
-
-    def control(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
-        return mcg_law(gains, model, act, ref, ff, q, qd, index)
-
-    return control
-
-
-def _linear_room(x, d, lo, hi):
-    """Largest ``s >= 0`` with ``lo <= x + s d <= hi`` element-wise (0 where ``x`` is already outside)."""
-    room = jnp.where(d > 0, hi - x, x - lo)
-    mag = jnp.abs(d)
-    s = jnp.where(mag > 1e-12, jnp.maximum(room, 0.0) / jnp.where(mag > 1e-12, mag, 1.0), jnp.inf)
-    return jnp.min(s)
-
-
-def _tilt_room(model: VehicleParams, a_nom, d, tilt_max, iters: int = 12):
-    """Largest ``s`` in [0, 1] (bisection) with the tilt of ``a_nom + s d + g e_z`` at most ``tilt_max``.
-
-    The admissible accelerations form a convex cone, so the admissible ``s`` form an interval.
-    """
-    g_vec = model.g * jnp.asarray(E_Z, a_nom.dtype)
-    cos_max = jnp.cos(tilt_max)
-
-    def ok(s):
-        f = a_nom + s * d + g_vec
-        return f[2] >= cos_max * jnp.linalg.norm(f)
-
-    def bisect(_, lo_hi):
-        lo, hi = lo_hi
-        mid = 0.5 * (lo + hi)
-        return jnp.where(ok(mid), mid, lo), jnp.where(ok(mid), hi, mid)
-
-    one = jnp.ones((), a_nom.dtype)
-    lo, _ = jax.lax.fori_loop(0, iters, bisect, (0.0 * one, one))
-    return jnp.where(ok(one), one, jnp.where(ok(0.0 * one), lo, 0.0 * one))
+    u, a_cmd, info = u_nom, a_nom, ControlInfo.nominal(R_d, a_nom)
+    cols = _mode_entry(PLATFORM_TABLE, mode, dt)
+    if not (concrete and not np.any(cols)):  # the platform channel, eqs. 28-32
+        kp_u, kd_u = swing_gains(gains, model)
+        r = kd_u * qd[8:] + kp_u * q[8:] - h[8:] - G[8:]  # eq. 28
+        e = M_ua @ a_nom - r  # eq. 29
+        delta = gains.k_coup * wls_correction(M_ua, M_uu, e, cols, gains.eps_wls)
+        a_full, R_d_full = accel_command(a_p - delta[0:3], -delta[3:8])
+        u_full = law(a_full)
+        single = _mode_entry(SINGLE_SCALE_TABLE, mode, bool)
+        s = shaping.platform_scale(model, act, u_nom, u_full - u_nom, a_p, -delta[0:3], gains.tilt_max, single)
+        on = jnp.any(cols > 0)
+        u = jnp.where(on, u_nom + s * (u_full - u_nom), u_nom)
+        a_cmd = jnp.where(on, a_nom + s * (a_full - a_nom), a_nom)
+        info = info._replace(delta_norm=jnp.where(on, _safe_norm(delta), zero), shaping=jnp.where(on, s, zero + 1.0),
+                             R_d=jnp.where(on, R_d_full, R_d))
+    if not (concrete and not arm_mode):  # the arm channel, eq. 11, on top of the shaped platform command
+        d_alpha = gains.k_coup * gains.k_arm * arm_channel.eq11_accel(gains, model, M_ua, theta_r, theta_r_dot)
+        d_alpha = d_alpha * arm_channel.range_room(gains, q, qd, d_alpha)
+        d_a = jnp.concatenate([jnp.zeros(6, dt), d_alpha])
+        du = B_pinv @ (M_aa @ d_a - M_au @ jnp.linalg.solve(M_uu, M_ua @ d_a))  # eq. 35 is affine in a
+        s_arm = shaping.arm_scale(model, act, u, du)
+        on_arm = arm_on
+        u = jnp.where(on_arm, u + s_arm * du, u)
+        a_cmd = jnp.where(on_arm, a_cmd + s_arm * d_a, a_cmd)
+        info = info._replace(delta_arm=jnp.where(on_arm, d_alpha[1], zero), shaping_arm=jnp.where(on_arm, s_arm,
+                                                                                                  zero + 1.0))
+    return u, info._replace(a_cmd=a_cmd)
 
 
 def _safe_norm(x):
@@ -367,20 +392,13 @@ def _safe_norm(x):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
 
 
-def _shaping_scale(model: VehicleParams, act: ActuatorParams, u_nom, du, a_p_nom, d_a_p, tilt_max):
-    """Largest ``s`` in [0, 1] such that ``u_nom + s du`` keeps every rotor thrust (thrust and
-    roll/pitch torque; yaw is the mixer's lowest priority) and both arm torques within bounds, and
-    the corrected desired acceleration ``a_p_nom + s d_a_p`` tilts at most ``tilt_max``."""
-    dt = u_nom.dtype
-    A_inv = jnp.linalg.inv(allocation_matrix(act).astype(dt))
-    f_lo, f_hi = thrust_bounds(model, act)
-    t_lo, t_hi = act.kf * act.omega_min**2, act.kf * act.omega_max**2
-    wrench = lambda u: A_inv @ jnp.concatenate([u[0:3], jnp.zeros(1, dt)])  # noqa: E731
-    s_rot = _linear_room(wrench(u_nom), wrench(du), t_lo, t_hi)
-    s_f = _linear_room(u_nom[0:1], du[0:1], f_lo, f_hi)
-    s_arm = _linear_room(u_nom[4:6], du[4:6], -act.tau_joint_max, act.tau_joint_max)
-    s_tilt = _tilt_room(model, a_p_nom, d_a_p, tilt_max)
-    return jnp.clip(jnp.minimum(jnp.minimum(s_rot, s_f), jnp.minimum(s_arm, s_tilt)), 0.0, 1.0)
+def _mcg_control(mode: SwingMode):
+    index = mode_index(mode)
+
+    def control(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd):
+        return mcg_law(gains, model, act, ref, ff, q, qd, index)
+
+    return control
 
 
 ControlFn = Callable[..., tuple]

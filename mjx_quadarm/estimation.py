@@ -7,8 +7,11 @@ per step (``dynamics.model_terms`` and the payload's slope ``dynamics.payload_te
 controller and hands the same terms to ``update``, which keeps them one step for the regression.
 Our readings where the paper is loose (docs/estimation.md):
 
-- ``q_ddot`` is the second-order central difference of the measured rates,
-  ``(q_dot[k] - q_dot[k-2]) / (2 dt)``, so the regression is evaluated one step back (at ``k-1``);
+- ``q_ddot`` is, by default (``acceleration = 0``), the second-order central difference of the
+  measured rates, ``(q_dot[k] - q_dot[k-2]) / (2 dt)``; with ``acceleration = 1`` it is the second
+  difference of the measured positions, ``(q[k] - 2 q[k-1] + q[k-2]) / dt^2`` (the paper's section
+  3.3 reading, noisier by ``sqrt(6) sigma_q / dt^2``). Either way the regression is evaluated one
+  step back (at ``k-1``);
   ``u`` is the applied input at ``k-1`` (rotor thrusts from the rotor speeds, lagged joint
   torques: ESC and joint telemetry), not the command;
 - the 20-Hz second-order Butterworth low-pass (bilinear, prewarped) filters ``Phi``, ``xi`` and
@@ -37,7 +40,8 @@ class RLSParams(NamedTuple):
 
     forgetting [-] in (0, 1) (the paper: 0.995-0.999); gamma0 [kg^2]: initial covariance;
     m_init [kg]: initial estimate; m_min, m_max [kg]: projection interval; accel_gate [m/s^2];
-    cutoff_hz [Hz]: Butterworth cutoff; warmup_steps: steps before adaptation may start.
+    cutoff_hz [Hz]: Butterworth cutoff; warmup_steps: steps before adaptation may start;
+    acceleration: ``q_ddot`` from rate differences (0) or position second differences (1).
     """
 
     forgetting: float = 0.997
@@ -48,6 +52,10 @@ class RLSParams(NamedTuple):
     accel_gate: float = 0.5
     cutoff_hz: float = 20.0
     warmup_steps: int = 50
+    acceleration: int = 0
+
+
+ACCELERATIONS = ("rates", "positions")  # names of ``RLSParams.acceleration``
 
 
 class Biquad(NamedTuple):
@@ -76,6 +84,7 @@ class RLSState(NamedTuple):
     m_hat: jnp.ndarray  # current estimate [kg]
     gamma: jnp.ndarray  # covariance [kg^2]
     q_prev: jnp.ndarray  # measured q at k-1
+    q_prev2: jnp.ndarray  # measured q at k-2
     qd_prev: jnp.ndarray  # measured q_dot at k-1
     qd_prev2: jnp.ndarray  # measured q_dot at k-2
     u_prev: jnp.ndarray  # applied u at k-1
@@ -93,7 +102,7 @@ def init(p: RLSParams, q, qd, u=None) -> RLSState:
     bq = Biquad(z, z)
     u = jnp.zeros(6, dtype) if u is None else u
     zero_terms = dyn.Terms(jnp.zeros((10, 10), dtype), z, z)  # unused: the first two samples do not regress
-    return RLSState(jnp.asarray(p.m_init, dtype), jnp.asarray(p.gamma0, dtype), q, qd, qd, u, bq, bq, bq,
+    return RLSState(jnp.asarray(p.m_init, dtype), jnp.asarray(p.gamma0, dtype), q, q, qd, qd, u, bq, bq, bq,
                     jnp.zeros((), jnp.int32), zero_terms, zero_terms)
 
 
@@ -116,7 +125,9 @@ def update(p: RLSParams, s: RLSState, terms: dyn.Terms, slope: dyn.Terms, mp_mod
     ``k-1 -> k`` (the caller sets it after each plant step: ``applied``)."""
     dtype = q.dtype
     coef = tuple(jnp.asarray(c, dtype) for c in butterworth2(p.cutoff_hz, dt))
-    qdd = (qd - s.qd_prev2) / (2.0 * dt)  # central difference at k-1
+    qdd_rates = (qd - s.qd_prev2) / (2.0 * dt)  # central difference at k-1
+    qdd_positions = (q - 2.0 * s.q_prev + s.q_prev2) / (dt * dt)
+    qdd = jnp.where(jnp.asarray(p.acceleration) == 1, qdd_positions, qdd_rates)
     base, sl = s.base_prev, s.slope_prev
     phi = sl.M @ qdd + sl.h + sl.G  # eps(1) - eps(0)
     xi = -(base.M @ qdd + base.h + base.G - dyn.input_matrix(s.q_prev) @ s.u_prev)  # -eps(0)
@@ -132,7 +143,8 @@ def update(p: RLSParams, s: RLSState, terms: dyn.Terms, slope: dyn.Terms, mp_mod
     m_new = jnp.clip(s.m_hat + jnp.dot(gain, xi_f - phi_f * s.m_hat), p.m_min, p.m_max)
     gamma_new = (s.gamma - jnp.dot(gain, phi_f) * s.gamma) / lam
     ok = excited & jnp.isfinite(m_new) & jnp.isfinite(gamma_new)
-    return RLSState(jnp.where(ok, m_new, s.m_hat), jnp.where(ok, gamma_new, s.gamma), q, qd, s.qd_prev, s.u_prev,
+    return RLSState(jnp.where(ok, m_new, s.m_hat), jnp.where(ok, gamma_new, s.gamma), q, s.q_prev, qd, s.qd_prev,
+                    s.u_prev,
                     f_phi, f_xi, f_acc, s.k + 1, dyn.shift_mass(terms, slope, -mp_model), slope)
 
 
@@ -142,5 +154,5 @@ def applied(s: RLSState, u_applied) -> RLSState:
 
 
 def cast(p: RLSParams, dtype) -> RLSParams:
-    return RLSParams(*(jnp.asarray(x, jnp.int32 if k == "warmup_steps" else dtype)
+    return RLSParams(*(jnp.asarray(x, jnp.int32 if k in ("warmup_steps", "acceleration") else dtype)
                        for k, x in p._asdict().items()))

@@ -94,7 +94,11 @@ def write_parquet_atomic(df, path: str | os.PathLike) -> Path:
 
 # ---------------------------------------------------------------------------------------------- gains files
 GAIN_SHAPES = {"kp_pos": 3, "kd_pos": 3, "kp_att": 3, "kd_att": 3, "kp_arm": 2, "kd_arm": 2, "swing_stiffness": 2,
-               "swing_damping": 2, "k_coup": 0, "eps_wls": 0, "svd_tol": 0, "tilt_max": 0}
+               "swing_damping": 2, "k_coup": 0, "eps_wls": 0, "svd_tol": 0, "tilt_max": 0,
+               "k_arm": 0, "arm_stiffness": 0, "arm_damping": 0, "kp_hold": 2, "kd_hold": 2, "steer_swing": 0,
+               "alpha2_max": 0}
+#: Keys a gains file may leave out (files written before the arm channel existed): ``MCGGains``'s defaults.
+OPTIONAL_GAINS = ("k_arm", "arm_stiffness", "arm_damping", "kp_hold", "kd_hold", "steer_swing", "alpha2_max")
 
 
 def write_gains(path: str | os.PathLike, gains, mode: str, meta: dict | None = None) -> Path:
@@ -152,6 +156,8 @@ def read_gains(path: str | os.PathLike, field: str = "gains"):
         raise ValueError(f"{field}.mode: unknown swing mode {g.get('mode')!r} in {path}") from None
     vals = {}
     for k, n in GAIN_SHAPES.items():
+        if k not in g and k in OPTIONAL_GAINS:
+            continue
         if k not in g:
             raise ValueError(f"{field}.{k}: missing in {path}")
         v = g[k]
@@ -162,10 +168,11 @@ def read_gains(path: str | os.PathLike, field: str = "gains"):
             raise ValueError(f"{field}.{k}: expected {'a list of ' + str(n) + ' numbers' if n else 'a number'}, "
                              f"got {v!r}")
         a = np.asarray(v, dtype=float)
-        if not np.all(np.isfinite(a)) or np.any(a < 0) or (k != "k_coup" and k.startswith(("kp", "kd", "swing"))
+        if not np.all(np.isfinite(a)) or np.any(a < 0) or (k != "k_coup" and k.startswith(("kp", "kd", "swing", "steer", "alpha"))
                                                             and np.any(a <= 0)):
             raise ValueError(f"{field}.{k}: gains must be finite and positive, got {v!r}")
         vals[k] = a if n else float(a)
-    if not 0.0 <= vals["k_coup"] <= 1.0:
-        raise ValueError(f"{field}.k_coup: must be in [0, 1], got {vals['k_coup']}")
+    for k in ("k_coup", "k_arm"):
+        if k in vals and not 0.0 <= vals[k] <= 1.0:
+            raise ValueError(f"{field}.{k}: must be in [0, 1], got {vals[k]}")
     return MCGGains(**vals), mode

@@ -233,9 +233,11 @@ class Loop:
         length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
         window = traj.window_at(row.scenario, row.sp, dtype)
         mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
-                                pp.vehicle.lp)
+                                pp.vehicle.lp, traj.entry_at(row.scenario, row.sp, dtype), state.tau_joint)
         if estimating:
-            mc_est = metrics.update_estimate(mc_new, t, e.m_hat, pp.vehicle.mp)
+            v_true = pp.vehicle
+            mp_eff = v_true.m_total - (model.m0 + model.m1 + model.m2)
+            mc_est = metrics.update_estimate(mc_new, t, e.m_hat, v_true.mp, mp_eff)
             mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
         mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
         # actuate

@@ -7,6 +7,10 @@ the result columns. All angles are reported in degrees.
 Definitions (our readings, also in ``docs/controllers.md``):
 
 - evaluation-window metrics (rms error, maxima) use samples with ``t0 <= t < t1``;
+- ``max_alpha2_rad``, ``max_tau_a1_nm``, ``max_tau_a2_nm``: the arm's largest joint-2 angle and
+  applied joint torques in the window (Fig. 5e/f's envelope: 0.4 rad, 0.05 and 0.12 N m);
+- ``entry_max_swing_deg``, ``entry_max_error_m``: peaks over the scenario's entry interval (the
+  figure-8's speed ramp; NaN for scenarios without one);
 - ``max_swing_all_deg``, ``tendon_stretch_max``, ``slack_fraction`` and the status use the whole run;
 - step ``settling_time_s``: from the step until the UAV position stays within 5 % of the step
   size (distance to the target); ``overshoot_pct``: largest excursion past the target along the
@@ -19,7 +23,10 @@ Definitions (our readings, also in ``docs/controllers.md``):
 - estimator rollouts: ``mp_hat_final``, ``mp_hat_min``, ``mp_hat_max`` [kg] and
   ``rls_convergence_time_s``: from the start of the run until the estimate stays within 5 % of
   the true payload mass to the end (``rls_converged`` False and NaN if it does not); NaN / null
-  without an estimator;
+  without an estimator; ``rls_convergence_time_effective_s`` (``rls_converged_effective``) the same
+  against ``mp_effective_kg``, the true total mass less the model's UAV and arm masses: the value a
+  payload estimate converges to when those masses are drawn off their nominal (a 1-sigma m0 error
+  of 5 % is 72 % of a 0.10-kg payload), with the same band (5 % of the true payload mass);
 - ``diverged``: a non-finite state or |roll| or |pitch| past 90 deg; the rollout is frozen from
   then on (its metrics stop updating); ``left_domain``: Definition 1's domain left at some time.
 """
@@ -65,6 +72,12 @@ class MetricsCarry(NamedTuple):
     mp_hat_min: jnp.ndarray  # smallest and largest estimate over the run [kg]
     mp_hat_max: jnp.ndarray
     t_mp_outside: jnp.ndarray  # last time the estimate was outside 5 % of the truth [s]
+    t_eff_outside: jnp.ndarray  # last time the estimate was outside 5 % of the effective payload mass [s]
+    mp_effective: jnp.ndarray  # the true total mass less the model's UAV and arm masses [kg]
+    max_alpha2: jnp.ndarray  # max |alpha2| in the window [rad]
+    max_tau_joint: jnp.ndarray  # (2,) max |applied arm torque| in the window [N m]
+    entry_swing: jnp.ndarray  # max swing in the scenario's entry interval [rad] (-inf: none)
+    entry_error: jnp.ndarray  # max position error there [m]
 
 
 def init(dtype=jnp.float32) -> MetricsCarry:
@@ -72,20 +85,27 @@ def init(dtype=jnp.float32) -> MetricsCarry:
     i = jnp.zeros((), jnp.int32)
     f = jnp.zeros((), bool)
     return MetricsCarry(z, z, i, z, z, jnp.zeros(3, dtype), z - jnp.inf, i, i, f, z + jnp.nan, f, z + jnp.nan,
-                        z - jnp.inf, z, z - jnp.inf, z, i, z + jnp.nan, z + jnp.inf, z - jnp.inf, z - jnp.inf)
+                        z - jnp.inf, z, z - jnp.inf, z, i, z + jnp.nan, z + jnp.inf, z - jnp.inf, z - jnp.inf,
+                        z - jnp.inf, z + jnp.nan, z, jnp.zeros(2, dtype), z - jnp.inf, z - jnp.inf)
 
 
 ESTIMATE_BAND = 0.05  # an estimate within 5 % of the truth has converged (issue 7)
 
 
-def update_estimate(c: MetricsCarry, t, m_hat, mp_true) -> MetricsCarry:
-    """Fold in the payload-mass estimate at time ``t`` (only rollouts with an estimator call this)."""
+def update_estimate(c: MetricsCarry, t, m_hat, mp_true, mp_effective=None) -> MetricsCarry:
+    """Fold in the payload-mass estimate at time ``t`` (only rollouts with an estimator call this).
+    ``mp_effective``: the mass a payload estimate absorbs when the model's other masses are off (the
+    true total less the model's UAV and arm masses); default ``mp_true``."""
     live = ~c.diverged
+    mp_effective = mp_true if mp_effective is None else mp_effective
     outside = jnp.abs(m_hat - mp_true) > ESTIMATE_BAND * mp_true
+    outside_eff = jnp.abs(m_hat - mp_effective) > ESTIMATE_BAND * mp_true
     return c._replace(mp_hat=jnp.where(live, m_hat, c.mp_hat),
                       mp_hat_min=jnp.where(live, jnp.minimum(c.mp_hat_min, m_hat), c.mp_hat_min),
                       mp_hat_max=jnp.where(live, jnp.maximum(c.mp_hat_max, m_hat), c.mp_hat_max),
-                      t_mp_outside=jnp.where(live & outside, t, c.t_mp_outside))
+                      t_mp_outside=jnp.where(live & outside, t, c.t_mp_outside),
+                      t_eff_outside=jnp.where(live & outside_eff, t, c.t_eff_outside),
+                      mp_effective=jnp.asarray(mp_effective, c.mp_effective.dtype))
 
 
 def is_diverged(q, qd):
@@ -100,8 +120,11 @@ def _settle_code(scenario):
     return scenario
 
 
-def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp) -> MetricsCarry:
-    """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length).
+def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp, entry=None,
+           tau_joint=None) -> MetricsCarry:
+    """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length);
+    ``entry``: the scenario's entry interval ``(t0, t1)`` (``trajectories.entry_at``; None: none);
+    ``tau_joint``: the applied arm torques (None: zero).
 
     ``scenario``: a scenario name, or its ``settle`` code (``trajectories.settle_kind``: batch
     data, so one program serves rows of every scenario; each row's step or swing bookkeeping is
@@ -112,6 +135,7 @@ def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp)
     diverged_now = live & is_diverged(q, qd)
     ok = live & ~diverged_now
     in_win = ok & (t >= t0) & (t < t1)
+    in_entry = (ok & (t >= entry[0]) & (t < entry[1])) if entry is not None else jnp.zeros((), bool)
     q = jnp.where(jnp.isfinite(q), q, 0.0)
     err = q[0:3] - p_ref
     swing = swing_angle(q[8], q[9])
@@ -153,6 +177,13 @@ def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp)
         last_unsettled=jnp.where(in_win & unsettled, t, c.last_unsettled),
         peak=peak, overshoot=overshoot, ss_sum=ss_sum, ss_n=ss_n,
         mp_hat=c.mp_hat, mp_hat_min=c.mp_hat_min, mp_hat_max=c.mp_hat_max, t_mp_outside=c.t_mp_outside,
+        t_eff_outside=c.t_eff_outside, mp_effective=c.mp_effective,
+        max_alpha2=jnp.where(in_win, jnp.maximum(c.max_alpha2, jnp.abs(q[7])), c.max_alpha2),
+        max_tau_joint=c.max_tau_joint if tau_joint is None else jnp.where(
+            in_win, jnp.maximum(c.max_tau_joint, jnp.abs(jnp.where(jnp.isfinite(tau_joint), tau_joint, 0.0))),
+            c.max_tau_joint),
+        entry_swing=jnp.where(in_entry, jnp.maximum(c.entry_swing, swing), c.entry_swing),
+        entry_error=jnp.where(in_entry, jnp.maximum(c.entry_error, jnp.linalg.norm(err)), c.entry_error),
     )
 
 
@@ -176,6 +207,11 @@ def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
         "tendon_stretch_max": float(g["stretch_max"]),
         "slack_fraction": float(g["n_slack"] / max(int(g["n_steps"]), 1)),
         "window_s": t1 - t0,
+        "max_alpha2_rad": float(g["max_alpha2"]),
+        "max_tau_a1_nm": float(g["max_tau_joint"][0]),
+        "max_tau_a2_nm": float(g["max_tau_joint"][1]),
+        "entry_max_swing_deg": float(deg(g["entry_swing"])) if np.isfinite(g["entry_swing"]) else np.nan,
+        "entry_max_error_m": float(g["entry_error"]) if np.isfinite(g["entry_error"]) else np.nan,
     }
     settle = SCENARIOS.get(scenario).settle
     if settle in (SETTLE_POSITION, SETTLE_SWING):
@@ -196,6 +232,12 @@ def finalize(scenario: Scenario, c: MetricsCarry, window, dt: float) -> dict:
     out["rls_converged"] = converged if est else None
     out["rls_convergence_time_s"] = (max(last_out + dt, 0.0) if np.isfinite(last_out) else 0.0) if converged \
         else np.nan
+    last_eff = float(g["t_eff_outside"])
+    conv_eff = est and not bool(g["diverged"]) and last_eff < float(g["n_steps"]) * dt - 1.5 * dt
+    out["mp_effective_kg"] = float(g["mp_effective"]) if est else np.nan
+    out["rls_converged_effective"] = conv_eff if est else None
+    out["rls_convergence_time_effective_s"] = (max(last_eff + dt, 0.0) if np.isfinite(last_eff) else 0.0) \
+        if conv_eff else np.nan
     if g["diverged"]:
         out["status"], out["status_time_s"] = "diverged", float(g["t_diverged"])
     elif g["left_domain"]:

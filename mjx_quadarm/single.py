@@ -7,8 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+import jax.numpy as jnp
+
 from . import metrics
 from . import trajectories as traj
+from .estimation import ACCELERATIONS
 from .controllers import VARIANTS, check_mode, default_gains, law_of
 from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_atomic
 from .mjcf import PlantKind
@@ -80,7 +83,8 @@ def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: 
 def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float = 1.0, mass: float = 0.24,
         length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
         seed: int = 0, plot: bool = True, horizon_s: float | None = None, gains: str | Path | None = None,
-        estimator: str = "none", model: str = "nominal", sysid: str | Path | None = None):
+        estimator: str = "none", model: str = "nominal", sysid: str | Path | None = None,
+        rls_acceleration: str = "rates"):
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
@@ -92,7 +96,8 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     ``estimator="rls"``: the payload-mass RLS in the loop (mcg law; its estimate is the time
     series ``mp_hat``). ``sysid``: a ``quadarm sysid`` folder; the plant is then that folder's
     Monte-Carlo vehicle ``seed`` (perturbed as in a sweep) and ``model`` (``nominal``,
-    ``identified`` or ``hybrid``) is the controller's model of it.
+    ``identified`` or ``hybrid``) is the controller's model of it. ``rls_acceleration``: the RLS's
+    ``q_ddot`` from rate differences (``rates``) or position second differences (``positions``).
     """
     import jax
     import pandas as pd
@@ -108,6 +113,8 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     if estimator == "rls" and not law_of(controller).estimator:
         raise ValueError(f"estimator: the rls estimator feeds the mcg law's model; controller {controller!r} does not "
                          f"use it")
+    if rls_acceleration not in ACCELERATIONS:
+        raise ValueError(f"rls-acceleration: unknown value {rls_acceleration!r}; choose from {', '.join(ACCELERATIONS)}")
     if model not in ("nominal", "identified", "hybrid"):
         raise ValueError(f"model: unknown model {model!r}; choose from nominal, identified, hybrid")
     if model != "nominal" and sysid is None:
@@ -119,8 +126,6 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     params = nominal_params(mass, length)
     ctrl_model = params.vehicle
     if sysid is not None:
-        import jax.numpy as jnp
-
         from . import montecarlo as mcarlo
         from .montecarlo import Perturbation
         from .sysid import load_models, scale_vehicle
@@ -142,13 +147,16 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     plant_obj = Plant(plant_kind, params)
     roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY,
                                 estimator=estimator))
-    mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, default_extras(n_active)))
+    extras = default_extras(n_active)
+    extras = extras._replace(rls=extras.rls._replace(acceleration=jnp.asarray(ACCELERATIONS.index(rls_acceleration),
+                                                                              jnp.int32)))
+    mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, extras))
     row = metrics.finalize(scenario, mc, window, params.actuator.dt)
     inputs = {
         "scenario": scenario, "controller": controller, "mode": mode,
         "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
         "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": model,
-        "estimator": estimator,
+        "estimator": estimator, "rls_acceleration": rls_acceleration if estimator == "rls" else "",
         "n_steps": int(n_active), "horizon_s": float(window[1]),
     }
     ts = timeseries_frame(samples)

@@ -8,9 +8,13 @@ and acceleration (world frame) and yaw at time ``t``; ``window`` the evaluation 
 
 Every scenario but ``step`` starts with a 3-s cubic transition from ``[0, 0.5, 0.98]`` to its
 start point and a 1-s hover, so the scenario proper starts at ``T_PREFIX = 4 s``. ``step`` is
-its own prefix: the same 3-s transition to ``[0, 0.5, 2]``, hover, and the step at 5 s.
-The constant-speed scenarios start at full speed at 4 s (velocity reference jumps, position
-is continuous), as the paper's do.
+its own prefix: the same 3-s transition to ``[0, 0.5, 2]``, hover, and at 5 s a 5-s cubic
+maneuver to ``[1, 1.5, 3]`` (Remark 7: "within 5 s"; zero velocity at both ends). The figure-8
+ramps its path speed from 0 to v over ``FIG8_RAMP = 2 s`` (a quintic in time: acceleration and
+jerk continuous), and its evaluation window is the full loop after the ramp; the ramp itself is
+the scenario's ``entry`` interval (``entry_max_swing_deg``, ``entry_max_error_m``). The square
+starts at full speed at 4 s (velocity reference jumps, position is continuous), as the paper's
+does.
 """
 
 from __future__ import annotations
@@ -33,7 +37,10 @@ P_INITIAL = (0.0, 0.5, 0.98)
 STEP_FROM = (0.0, 0.5, 2.0)
 STEP_TO = (1.0, 1.5, 3.0)
 STEP_TIME = 5.0
+STEP_DURATION = 5.0  # the maneuver's cubic [s] (Remark 7)
 STEP_WINDOW = 20.0
+
+FIG8_RAMP = 2.0  # path-speed ramp from hover to v [s] (SPEC 6)
 
 FIG8_START = (0.0, 0.0, 3.0)
 SQUARE_SIDE, SQUARE_RADIUS, SQUARE_Z = 3.0, 0.5, 3.0
@@ -248,13 +255,29 @@ def _after_prefix(p_start, t, p1, v1, a1):
 
 def _reference_step(sp: ScenarioParams, t) -> Reference:
     p0, v0, a0 = _prefix(STEP_FROM, t)
-    p = jnp.where(t >= STEP_TIME, _const(STEP_TO, t.dtype), p0)
-    return Reference(p, v0, a0, jnp.zeros((), t.dtype))
+    p1, v1, a1 = _cubic(_const(STEP_FROM, t.dtype), _const(STEP_TO, t.dtype), t - STEP_TIME, STEP_DURATION)
+    after = t >= STEP_TIME
+    return Reference(jnp.where(after, p1, p0), jnp.where(after, v1, v0), jnp.where(after, a1, a0),
+                     jnp.zeros((), t.dtype))
+
+
+def speed_ramp(v, tau, duration):
+    """Path length, speed and its rate ``(s, s_dot, s_ddot)`` at ``tau`` [s] after the start of a
+    ramp from 0 to ``v`` over ``duration``: ``s_dot = v (10 x^3 - 15 x^4 + 6 x^5)``, ``x = tau /
+    duration`` (zero acceleration and jerk at both ends), then ``v``."""
+    x = jnp.clip(tau / duration, 0.0, 1.0)
+    ramping = tau < duration
+    s_ramp = v * duration * (2.5 * x**4 - 3.0 * x**5 + x**6)
+    s = jnp.where(ramping, s_ramp, v * (jnp.maximum(tau, 0.0) - 0.5 * duration))
+    s_dot = jnp.where(ramping, v * (10 * x**3 - 15 * x**4 + 6 * x**5), v)
+    s_ddot = jnp.where(ramping, v / duration * (30 * x**2 - 60 * x**3 + 30 * x**4), 0.0 * v)
+    return s, s_dot, s_ddot
 
 
 def _reference_figure8(sp: ScenarioParams, t) -> Reference:
-    pp, dp, ddp = _fig8_at_arclength(sp.speed * jnp.maximum(t - T_PREFIX, 0.0))
-    return _after_prefix(FIG8_START, t, pp, dp * sp.speed, ddp * sp.speed**2)
+    s, s_dot, s_ddot = speed_ramp(sp.speed, jnp.maximum(t - T_PREFIX, 0.0), FIG8_RAMP)
+    pp, dp, ddp = _fig8_at_arclength(s)
+    return _after_prefix(FIG8_START, t, pp, dp * s_dot, ddp * s_dot**2 + dp * s_ddot)
 
 
 def _reference_square(sp: ScenarioParams, t) -> Reference:
@@ -283,7 +306,15 @@ def _window_step(sp):
 
 
 def _window_figure8(sp):
-    return T_PREFIX, T_PREFIX + FIG8_LENGTH / sp.speed
+    return T_PREFIX + FIG8_RAMP, T_PREFIX + FIG8_RAMP + FIG8_LENGTH / sp.speed
+
+
+def _entry_figure8(sp):
+    return T_PREFIX, T_PREFIX + FIG8_RAMP
+
+
+def _no_entry(sp):
+    return 0.0, 0.0
 
 
 def _window_square(sp):
@@ -307,7 +338,9 @@ class ScenarioDef:
     the attitude feed-forward); window: ``sp -> (t0, t1)`` [s], the evaluation window (floats or
     arrays); default_speed [m/s]: a run's speed when none is given; start: the point the 3-s
     transition goes to; settle: ``SETTLE_POSITION`` (step metrics: settling, overshoot, steady-state
-    error), ``SETTLE_SWING`` (swing settling after the window start) or ``SETTLE_NONE``.
+    error), ``SETTLE_SWING`` (swing settling after the window start) or ``SETTLE_NONE``; entry:
+    ``sp -> (t0, t1)`` [s], the interval whose peaks are ``entry_max_swing_deg`` and
+    ``entry_max_error_m`` (empty: NaN columns).
     """
 
     name: str
@@ -316,11 +349,13 @@ class ScenarioDef:
     default_speed: float
     start: tuple
     settle: int = SETTLE_NONE
+    entry: Callable = _no_entry
 
 
 SCENARIOS: Registry[ScenarioDef] = Registry("scenario")
 SCENARIOS.register("step", ScenarioDef("step", _reference_step, _window_step, 0.0, STEP_FROM, SETTLE_POSITION))
-SCENARIOS.register("figure8", ScenarioDef("figure8", _reference_figure8, _window_figure8, 1.5, FIG8_START))
+SCENARIOS.register("figure8", ScenarioDef("figure8", _reference_figure8, _window_figure8, 1.5, FIG8_START,
+                                          entry=_entry_figure8))
 SCENARIOS.register("square", ScenarioDef("square", _reference_square, _window_square,
                                          square_perimeter() / SQUARE_LOOP_TIME, (0.0, 0.0, SQUARE_Z)))
 SCENARIOS.register("accel_brake", ScenarioDef("accel_brake", _reference_accel_brake, _window_accel_brake, 3.0,
@@ -365,6 +400,18 @@ def window_at(index, sp: ScenarioParams, dtype=jnp.float32):
     if _concrete(index):
         return tuple(jnp.asarray(x, dtype) for x in SCENARIOS.entries()[int(index)].window(sp))
     return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.window(sp)) for d in SCENARIOS.entries()])
+
+
+def entry(scenario: Scenario | str, sp: ScenarioParams):
+    """Entry interval ``(t0, t1)`` [s] of a scenario (empty where it has none)."""
+    return SCENARIOS.get(scenario).entry(sp)
+
+
+def entry_at(index, sp: ScenarioParams, dtype=jnp.float32):
+    """``entry`` of the scenario with registry index ``index`` (batch data), as two arrays."""
+    if _concrete(index):
+        return tuple(jnp.asarray(x, dtype) for x in SCENARIOS.entries()[int(index)].entry(sp))
+    return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.entry(sp)) for d in SCENARIOS.entries()])
 
 
 def settle_kind(index):

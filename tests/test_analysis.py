@@ -105,7 +105,7 @@ def test_table7_interval_divergence_and_k_coup(synthetic):
     coop = _ours(t, "MCG-FBL With Arm", "Max swing [deg]")
     assert coop["mean"] == pytest.approx(20.0) and coop["n_diverged"] == 1 and coop["n_used"] == 3
     assert coop["n_left_domain"] == 1
-    assert "[3/4]" in t.display.iloc[2]["Max swing [deg] (ours)"]
+    assert "[3/4]" in t.display.iloc[3]["Max swing [deg] (ours)"]
     assert "1 diverged" in t.health and "1 left the working domain" in t.health
     assert t.display.iloc[0]["Max swing [deg] (paper)"] == "40.68"
 

@@ -64,14 +64,17 @@ def test_wls_matches_closed_form_primal(x64):
         np.testing.assert_allclose(delta, d_ref, rtol=1e-8, atol=1e-12)
 
 
-@pytest.mark.parametrize("mode,zero", [("arm", slice(0, 6)), ("uav", slice(6, 8))])
-def test_modes_leave_other_accelerations_untouched(mode, zero, x64):
+def test_platform_channel_columns(x64):
+    """uav and coop correct only the platform columns 0:6; wls (the literal eq. 31) all eight; none and
+    arm none."""
     rng = np.random.default_rng(4)
     M_ua, M_uu = _random_blocks(5)
     e = jnp.asarray(rng.normal(size=2))
-    delta = C.wls_correction(M_ua, M_uu, e, jnp.asarray(C.MODE_COLUMNS[C.SwingMode(mode)]), 1e-3)
-    assert np.all(np.asarray(delta)[zero] == 0.0)
-    assert np.linalg.norm(np.delete(np.asarray(delta), np.arange(10)[zero])) > 0
+    for mode, nonzero in (("uav", slice(0, 6)), ("coop", slice(0, 6)), ("wls", slice(0, 8)), ("none", slice(0, 0)),
+                          ("arm", slice(0, 0))):
+        delta = np.asarray(C.wls_correction(M_ua, M_uu, e, jnp.asarray(C.PLATFORM_COLUMNS[C.SwingMode(mode)]), 1e-3))
+        assert np.all(np.delete(delta, np.arange(8)[nonzero]) == 0.0), mode
+        assert np.all(delta[nonzero] != 0.0), mode
 
 
 def test_pseudoinverse_drops_small_singular_values(x64):
@@ -110,7 +113,7 @@ def _controller_inputs(seed=12):
     return p, q, qd, ref, ff
 
 
-@pytest.mark.parametrize("mode", ["arm", "uav", "coop"])
+@pytest.mark.parametrize("mode", ["arm", "uav", "coop", "wls"])
 def test_k_coup_zero_equals_no_compensation(mode, x64):
     p, q, qd, ref, ff = _controller_inputs()
     none, with_mode = jax.jit(C.make_controller("mcg", "none")), jax.jit(C.make_controller("mcg", mode))  # (eager is slow)
@@ -119,7 +122,7 @@ def test_k_coup_zero_equals_no_compensation(mode, x64):
     np.testing.assert_allclose(u_m, u0, atol=1e-12)
     assert float(info.delta_norm) == 0.0
     u_1, info1 = with_mode(C.mcg_gains(k_coup=1.0), p.vehicle, p.actuator, ref, ff, q, qd)
-    assert float(info1.delta_norm) > 0.0
+    assert float(info1.delta_norm) > 0.0 or float(abs(info1.delta_arm)) > 0.0
 
 
 def test_mcg_realizes_a_feasible_command_exactly(x64):

@@ -33,7 +33,7 @@ sigma_inertia = 0.0
 sigma_length = 0.0
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["pd", "mcg/coop"]
 m_p = [0.10, 0.24, 0.50]
 l_p = [1.15]

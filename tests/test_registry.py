@@ -24,7 +24,7 @@ def soft_pd(gains: SoftGains, model, act, ref, ff, q, qd, mode=0):
     """A softer pd: Table 4's traditional law with every gain scaled."""
     scaled = type(gains.pd)(*(g * gains.scale for g in gains.pd))
     u, info = pd_control(scaled, model, act, ref, ff, q, qd)
-    return u, ControlInfo(info.delta_norm, info.shaping, info.R_d)
+    return u, ControlInfo.nominal(info.R_d)
 
 
 @pytest.fixture
@@ -47,7 +47,7 @@ sigma_inertia = 0.0
 sigma_length = 0.0
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["pd", "softpd"]
 m_p = [0.24]
 l_p = [1.15]
@@ -57,8 +57,8 @@ horizon_s = 4.5
 
 
 def test_registered_controller_runs_and_sweeps(registered, tmp_path, capsys):
-    assert cli.main(["run", "--scenario", "figure8", "--controller", "softpd", "--mass", "0.24", "--length", "1.15",
-                     "--horizon", "4.5", "--out", str(tmp_path / "run"), "--no-plot"]) == 0
+    assert cli.main(["run", "--scenario", "square", "--controller", "softpd", "--mass", "0.24", "--length", "1.15",
+                     "--speed", "1.5", "--horizon", "4.5", "--out", str(tmp_path / "run"), "--no-plot"]) == 0
     run = pd.read_parquet(tmp_path / "run" / "metrics.parquet")
     assert run["controller"][0] == "softpd" and run["status"][0] == "ok"
     res = engine.sweep(spec.parse(SPEC), tmp_path / "sweep", progress=False)

@@ -31,7 +31,7 @@ sigma_inertia = 0.0
 sigma_length = 0.0
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["pd"]
 m_p = [0.24]
 l_p = [1.15]
@@ -39,7 +39,7 @@ speed = [1.5]
 horizon_s = 5.0
 """
 
-# Monte-Carlo model on (perturbations, noise, gust), pd on a 6-s figure-8 start, 2 rows a chunk
+# Monte-Carlo model on (perturbations, noise, gust), pd on a 6-s square start, 2 rows a chunk
 MC_SPEC = """
 [sweep]
 name = "mc"
@@ -61,7 +61,7 @@ duration_s = 1.0
 start_s = [4.5, 5.5]
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["pd"]
 m_p = [0.10, 0.50]
 l_p = [1.15]
@@ -249,7 +249,7 @@ def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_pa
     assert np.isfinite(res["status_time_s"].iloc[2])
     monkeypatch.setattr(C, "default_gains", real)
     for i, m in ((0, 0.24), (1, 0.50)):
-        single, _ = run("figure8", "pd", "none", 1.0, m, 1.15, 1.5, "tendon", horizon_s=5.0)
+        single, _ = run("square", "pd", "none", 1.0, m, 1.15, 1.5, "tendon", horizon_s=5.0)
         assert res["status"].iloc[i] == single["status"] == "ok"
         for col in ("rms_error_m", "rms_swing_deg", "max_swing_deg", "max_swing_all_deg", "max_roll_deg",
                     "max_pitch_deg", "tendon_stretch_max", "true_mp", "true_lp", "n_steps", "horizon_s"):

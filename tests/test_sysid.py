@@ -142,7 +142,7 @@ sigma_inertia = 0.0
 sigma_length = 0.0
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["mcg/coop"]
 m_p = [0.24]
 l_p = [1.15]

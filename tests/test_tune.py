@@ -25,7 +25,7 @@ sigma_inertia = 0.0
 sigma_length = 0.0
 [[experiment]]
 name = "e"
-scenario = "figure8"
+scenario = "square"
 controllers = ["mcg/coop", "tuned/coop"]
 m_p = [0.24]
 l_p = [1.15]
@@ -172,8 +172,9 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
     assert cli.main(["tune", str(p), "--out", str(out), "--no-progress"]) == 0
     assert "reused the tuning" in capsys.readouterr().out
     assert (out / "tuning" / "tune.json").stat().st_mtime_ns == stamp
-    assert cli.main(["run", "--scenario", "figure8", "--controller", "tuned", "--gains",
-                     str(out / "tuning" / "gains.toml"), "--mass", "0.24", "--length", "1.15", "--horizon", "4.5",
+    assert cli.main(["run", "--scenario", "square", "--controller", "tuned", "--gains",
+                     str(out / "tuning" / "gains.toml"), "--mass", "0.24", "--length", "1.15", "--speed", "1.5",
+                     "--horizon", "4.5",
                      "--out", str(tmp_path / "run"), "--no-plot"]) == 0
     row = pd.read_parquet(tmp_path / "run" / "metrics.parquet").iloc[0]
     assert row["controller"] == "tuned" and row["k_coup"] == pytest.approx(gains.k_coup)

@@ -48,6 +48,7 @@ class RowInputs(NamedTuple):
     l_p: np.ndarray  # [m]
     model_factors: np.ndarray  # (13,) the controller's masses and inertias relative to the nominal (sysid)
     row: Row
+    rls_acceleration: np.ndarray  # int32 ``estimation.RLSParams.acceleration`` (0 rates, 1 positions)
 
 
 class MonteCarlo(NamedTuple):
@@ -111,7 +112,9 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
     scen = np.asarray([traj.SCENARIOS.index(s) for s in rows["scenario"]], np.int32)
     row = Row(laws, modes, rls, scen, traj.ScenarioParams(f32("speed"), f32("accel")), stacked,
               rows["n_steps"].to_numpy(np.int32))
-    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row)
+    acc = np.asarray([estimation.ACCELERATIONS.index(a) if a else 0 for a in rows.get("rls_acceleration", [""] * n)],
+                     np.int32)
+    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row, acc)
 
 
 class Program:
@@ -130,7 +133,7 @@ class Program:
         nominal_v = self.base._replace(mp=inp.m_p, lp=inp.l_p)  # the grid point's nominal vehicle
         v = mcarlo.vehicle_for(mc.base_seed, inp.seed, nominal_v, mc.perturbation, mc.gust)
         model = scale_vehicle(nominal_v, inp.model_factors)  # the controller's model (nominal: factors 1)
-        extras = Extras(v.keys.noise, mc.noise, mc.gust, v.gust_draw, self.rls)
+        extras = Extras(v.keys.noise, mc.noise, mc.gust, v.gust_draw, self.rls._replace(acceleration=inp.rls_acceleration))
         return PlantParams(v.true, self.act), model, extras, v
 
     def _init_one(self, mc: MonteCarlo, inp: RowInputs) -> Carry:

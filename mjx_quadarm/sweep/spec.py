@@ -40,6 +40,7 @@ import numpy as np
 from .. import trajectories as traj
 from ..controllers import VARIANTS, SwingMode, controller_names, law_of
 from ..errors import SpecError
+from ..estimation import ACCELERATIONS
 from ..mjcf import PlantKind
 from ..montecarlo import Gust, Perturbation, SensorNoise
 from ..params import nominal_params
@@ -62,6 +63,7 @@ class Experiment:
     horizon_s: float | None = None
     estimator: str = "none"  # "rls": payload-mass RLS in the loop of the mcg-law rows (pd rows keep "none")
     model: str = "nominal"  # the controllers' model: nominal | identified | hybrid (needs sweep.sysid)
+    estimator_acceleration: str = "rates"  # the RLS's q_ddot: rate differences | position second differences
 
 
 @dataclass(frozen=True)
@@ -152,7 +154,9 @@ class SweepSpec:
             "experiments": [{"name": e.name, "scenario": e.scenario.value,
                              "controllers": [f"{c}/{m.value}" for c, m in e.controllers],
                              "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
-                             "horizon_s": e.horizon_s, "estimator": e.estimator, "model": e.model}
+                             "horizon_s": e.horizon_s, "estimator": e.estimator, "model": e.model,
+                             **({"estimator_acceleration": e.estimator_acceleration}
+                                if e.estimator_acceleration != "rates" else {})}
                             for e in self.experiments],
             **({"tune": self.tune.normalized()} if self.tune else {}),
             **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
@@ -293,9 +297,15 @@ def _nonneg(x, path):
     return v
 
 
-def _experiment(t: dict, path: str, default_seeds) -> Experiment:
+def _acceleration(x, path: str) -> str:
+    if x not in ACCELERATIONS:
+        raise SpecError(f"{path}: unknown acceleration {x!r}; choose from {', '.join(ACCELERATIONS)}")
+    return x
+
+
+def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "rates") -> Experiment:
     allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s",
-               "estimator", "model"}
+               "estimator", "model", "estimator_acceleration"}
     _keys(t, path, allowed)
     for req in ("scenario", "controllers"):
         if req not in t:
@@ -346,7 +356,9 @@ def _experiment(t: dict, path: str, default_seeds) -> Experiment:
     model = t.get("model", "nominal")
     if model not in MODELS:
         raise SpecError(f"{path}.model: unknown model {model!r}; choose from {', '.join(MODELS)}")
-    return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon, estimator, model)
+    acc = _acceleration(t.get("estimator_acceleration", default_acceleration), f"{path}.estimator_acceleration")
+    return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon, estimator, model,
+                      acc)
 
 
 def _points(x, path):
@@ -463,7 +475,12 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
-    _keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune"})
+    _keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator"})
+    est_doc = doc.get("estimator", {})
+    if not isinstance(est_doc, dict):
+        raise SpecError("estimator: must be a table [estimator]")
+    _keys(est_doc, "estimator", {"acceleration"})
+    default_acc = _acceleration(est_doc.get("acceleration", "rates"), "estimator.acceleration")
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         raise SpecError("sweep: must be a table [sweep]")
@@ -514,7 +531,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         if name in names:
             raise SpecError(f"{path}.name: two experiments are named {name!r}")
         names.add(name)
-        experiments.append(_experiment({**t, "name": name}, path, seeds))
+        experiments.append(_experiment({**t, "name": name}, path, seeds, default_acc))
     base_seed = _base_seed(sw.get("base_seed", 0), "sweep.base_seed")
     tune = _tune(doc["tune"], base_seed) if "tune" in doc else None
     gains_path, tuned_gains = None, None
@@ -599,7 +616,9 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
             est = e.estimator if law_of(c).estimator else "none"
             rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c, "mode": m.value,
                          "k_coup": k, "m_p": mp, "l_p": lp, "speed": float(sp.speed), "accel": float(sp.accel),
-                         "seed": s, "model": e.model, "estimator": est, "window_start_s": t0, "horizon_s": t1,
+                         "seed": s, "model": e.model, "estimator": est,
+                         "rls_acceleration": e.estimator_acceleration if est == "rls" else "",
+                         "window_start_s": t0, "horizon_s": t1,
                          "n_steps": n_steps_for(t1, dt)})
     df = pd.DataFrame(rows)
     df.insert(0, "row", range(len(df)))

@@ -48,6 +48,8 @@ UNITS = {"k_coup": "1", "m_p": "kg", "l_p": "m", "speed": "m/s", "accel": "m/s^2
          "max_roll_deg": "deg", "max_pitch_deg": "deg", "max_yaw_deg": "deg", "settling_time_s": "s",
          "overshoot_pct": "%", "steady_state_error_cm": "cm", "tendon_stretch_max": "m", "slack_fraction": "1",
          "window_s": "s", "mp_hat_final": "kg", "mp_hat_min": "kg", "mp_hat_max": "kg", "rls_convergence_time_s": "s",
+         "rls_convergence_time_effective_s": "s", "mp_effective_kg": "kg",
+         "max_alpha2_rad": "rad", "max_tau_a1_nm": "N m", "max_tau_a2_nm": "N m",
          "status_time_s": "s", "gust_t_start_s": "s", "gust_heading_rad": "rad", "entry_max_swing_deg": "deg",
          "entry_max_error_m": "m", "wall_time_s": "s", "chunk_wall_time_s": "s"}
 EXCLUDE_FROM_EQUALITY = ("wall_time_s", "chunk_wall_time_s")  # provenance that differs between identical runs
