@@ -98,8 +98,12 @@ def claims(tables: dict[int, Table]) -> list[str]:
     # 3b. arm-only feasibility, Table 7's arm row (Fig. 5e/f's envelope)
     if 7 in tables:
         d = _ours(tables[7], column_prefix="max_").set_index(["row", "column"])["mean"]
-        rows = [r for r in ("MCG-FBL arm only", "MCG-FBL With Arm") if (r, "max_alpha2_rad") in d.index]
-        if rows:
+        rows = [r for r in ("MCG-FBL arm only", "MCG-FBL With Arm") if (r, "max_alpha2_rad") in d.index
+                and np.isfinite(d[(r, "max_alpha2_rad")])]
+        if not rows:
+            lines.append("**Arm channel feasible within ±0.4 rad and ±0.2 N·m (Fig. 5e/f):** not measured (no arm "
+                         "columns in Table 7's rows).")
+        else:
             parts = [f"{r}: |α2| ≤ {d[(r, 'max_alpha2_rad')]:.3f} rad, |τ1| ≤ {d[(r, 'max_tau_a1_nm')]:.3f}, "
                      f"|τ2| ≤ {d[(r, 'max_tau_a2_nm')]:.3f} N·m" for r in rows]
             inside = all(d[(r, "max_alpha2_rad")] <= 0.4 and max(d[(r, "max_tau_a1_nm")], d[(r, "max_tau_a2_nm")]) <= 0.2

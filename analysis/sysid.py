@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from .tables import markdown_lines, mean_ci_text
@@ -44,10 +43,17 @@ def base_table(base: pd.DataFrame) -> pd.DataFrame:
 
 
 def correlation_table(summary: pd.DataFrame, per_dof: pd.DataFrame) -> pd.DataFrame:
-    rows = [{"DOF": "mean of 10", **{m: mean_ci_text(summary[f"corr_{m}"]) for m in ("theory", "data", "hybrid")},
-             "paper (hybrid)": f"{PAPER_CORRELATION}"}]
+    """Per model: ours (both signals filtered, q_ddot from rate differences) and, where the columns
+    exist, the paper's way (only the measured q_ddot filtered, from position second differences)."""
+    ways = [("", "")] + ([("_paper", " (paper's way)")] if "corr_theory_paper" in summary else [])
+
+    def cells(df):
+        return {f"{m}{label}": mean_ci_text(df[f"corr_{m}{suffix}"]) for suffix, label in ways
+                for m in ("theory", "data", "hybrid")}
+
+    rows = [{"DOF": "mean of 10", **cells(summary), "paper (hybrid)": f"{PAPER_CORRELATION}"}]
     for d, g in per_dof.groupby("dof", sort=False):
-        rows.append({"DOF": d, **{m: mean_ci_text(g[f"corr_{m}"]) for m in ("theory", "data", "hybrid")}, "paper (hybrid)": ""})
+        rows.append({"DOF": d, **cells(g), "paper (hybrid)": ""})
     return pd.DataFrame(rows)
 
 
@@ -104,7 +110,13 @@ def write_sysid_report(out, spec, params, summary, per_dof, meta, base=None) -> 
     lines += ["", f"Hybrid {hyb:.3f} vs theory {th:.3f} (mean over seeds; hybrid ≥ theory in "
                   f"{int((s['corr_hybrid'] >= s['corr_theory'] - 1e-12).sum())}/{len(s)} seeds); the paper's "
                   f"{PAPER_CORRELATION} (its hybrid model, its data) is beside it for reference only: the value depends "
-                  f"on the data's noise and excitation as much as on the model.", "",
+                  f"on the data's noise and excitation as much as on the model. Neither of our statistics is "
+                  f"comparable with the paper's 0.691: its models carry a model mismatch (massless cable, rigid links, "
+                  f"no aerodynamics against its plant, section 3.3), ours are built from the plant's own nominal "
+                  f"parameters and start close to the truth. \"Paper's way\": the measured q_ddot from position "
+                  f"second differences and filtered, the prediction unfiltered (section 3.3); ours filters both and "
+                  f"differentiates the rates. The paper's way lands near 0.69-0.73 for every model, near-exact ones "
+                  f"included: it measures the noise of twice-differentiated positions more than the model.", "",
               "Files: `params.parquet` (per seed and parameter: truth, prior, identified, hybrid, errors, factors), "
               "`base_params.parquet` (per seed and base parameter), "
               "`summary.parquet`, `correlation_per_dof.parquet`, `sysid.json`.", ""]

@@ -35,7 +35,11 @@ as in a sweep, keys ``row_keys(base_seed, seed)``), on the spec's plant, sampled
    model is the model of ``xi_hybrid = alpha xi_theory + (1 - alpha) xi_data`` (exactly).
 5. **Correlation (section 3.3).** Pearson correlation of ``M^-1 (B u - h)`` and the measured
    (filtered) ``q_ddot`` on the validation set, per DOF and averaged over the 10 DOFs, for the
-   theory, data and hybrid models.
+   theory, data and hybrid models: ``corr_*`` with both signals filtered and ``q_ddot`` from rate
+   differences (ours), ``corr_*_paper`` the paper's way (only the measured ``q_ddot`` filtered, from
+   position second differences). Neither is comparable with the paper's 0.691: its models carry
+   a model mismatch (CAD parameters against a different plant) that ours, built from
+   the plant's own Monte-Carlo nominal, does not.
 """
 
 from __future__ import annotations
@@ -390,6 +394,9 @@ def identify(spec: SysidSpec, progress=None):
         A = filtfilt(A, spec.cutoff_hz, dt)
         b = filtfilt(b, spec.cutoff_hz, dt)
         qdd_f = filtfilt(qdd, spec.cutoff_hz, dt)
+        # the paper's section 3.3 statistic: q_ddot from position second differences, filtered, against
+        # the unfiltered prediction
+        qdd_pos_f = filtfilt((q[k + 1] - 2 * q[k] + q[k - 1]) / dt**2, spec.cutoff_hz, dt)
         n_train = int(round(spec.train_fraction * len(k)))
         tr, va = slice(0, n_train), slice(n_train, None)
         ident = fuse(A[tr], b[tr], A[va], b[va], xi_prior, sigma, spec.reg_lambda, spec.weighting)
@@ -401,11 +408,12 @@ def identify(spec: SysidSpec, progress=None):
         V = C_null / sigma[None, :]
         null_info = np.einsum("ij,jk,ik->i", V, ident.normal_matrix, V) / np.einsum("ij,ij->i", V, V) / spec.reg_lambda
         eig = np.linalg.eigvalsh(ident.normal_matrix) / spec.reg_lambda
-        corr = {}
+        corr, corr_paper = {}, {}
         for name, xi in (("theory", ident.xi_prior), ("data", ident.xi_data), ("hybrid", ident.xi_hybrid)):
             pred = np.asarray(jax.device_get(pred_fn(template, f32(xi), f32(q[k][va]), f32(qd[k][va]), f32(uk[va]))),
                               np.float64)
             corr[name] = correlations(filtfilt(pred, spec.cutoff_hz, dt), qdd_f[va])
+            corr_paper[name] = correlations(pred, qdd_pos_f[va])
         for j, p in enumerate(PARAMS):
             params.append({"seed": seed, "parameter": p, "truth": xi_true[j], "prior": ident.xi_prior[j],
                            "identified": ident.xi_data[j], "hybrid": ident.xi_hybrid[j],
@@ -429,9 +437,11 @@ def identify(spec: SysidSpec, progress=None):
                         "alpha2_max_abs_rad": float(np.abs(q_all[i][:, 7]).max()),
                         "swing_max_rad": float(np.abs(q_all[i][:, 8:10]).max()),
                         "sigma2_theory": ident.sigma2_theory, "sigma2_data": ident.sigma2_data, "alpha": ident.alpha,
-                        **{f"corr_{m}": float(np.nanmean(c)) for m, c in corr.items()}})
+                        **{f"corr_{m}": float(np.nanmean(c)) for m, c in corr.items()},
+                        **{f"corr_{m}_paper": float(np.nanmean(c)) for m, c in corr_paper.items()}})
         for j, d in enumerate(DOF_NAMES):
-            per_dof.append({"seed": seed, "dof": d, **{f"corr_{m}": float(c[j]) for m, c in corr.items()}})
+            per_dof.append({"seed": seed, "dof": d, **{f"corr_{m}": float(c[j]) for m, c in corr.items()},
+                            **{f"corr_{m}_paper": float(c[j]) for m, c in corr_paper.items()}})
         if progress is not None:
             progress(f"seed {seed}: alpha {ident.alpha:.3f}, correlation theory {np.nanmean(corr['theory']):.3f}, "
                      f"data {np.nanmean(corr['data']):.3f}, hybrid {np.nanmean(corr['hybrid']):.3f}")

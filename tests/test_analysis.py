@@ -121,7 +121,8 @@ def test_table9_and_claims(synthetic):
     # rms reductions: Table 6 50 %; Table 7 rows have rms 1.0 everywhere -> 0 % -> partly inside 22.8-28.8
     assert "0.0 to 50.0 %" in lines[2] and "partly" in lines[2]
     assert "coop < uav < arm in 1 of 1 rows" in lines[3]
-    assert "mcg/coop 0 %, pd 33 %" in lines[4] and "mcg varies less than pd" in lines[4]
+    assert "Arm channel feasible" in lines[4] and "not measured" in lines[4]
+    assert "mcg/coop 0 %, pd 33 %" in lines[5] and "mcg varies less than pd" in lines[5]
 
 
 def test_paper_csv_has_every_table():

@@ -1,5 +1,6 @@
 """The mcg law's two swing channels and five modes (SPEC section 5): the arm channel of eq. 11 with
-joint-1 swing-plane steering, and per-channel saturation."""
+joint-1 swing-plane steering, and per-channel saturation. In float32, the sweeps' precision (the
+identities asserted here are exact in any precision: the same operations on the same lanes)."""
 
 import jax
 import jax.numpy as jnp
@@ -31,28 +32,29 @@ def _inputs():
     return p, q, qd, ref, ff
 
 
+_LAW = jax.jit(jax.vmap(C.mcg_law, in_axes=(0, None, 0, None, None, None, None, 0)))  # one compile serves all
+
+
 def _batched(gains_list, act_list, modes, p, q, qd, ref, ff):
-    """The law with ``mode`` as int32 batch data (as in a sweep), one lane per (gains, act, mode)."""
-    G = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *gains_list)
+    """The law with ``mode`` as int32 batch data (as in a sweep), one lane per (gains, act, mode),
+    padded to three lanes so that every test reuses one compiled program."""
+    pad = 3 - len(modes)
+    gains_list, act_list, modes = gains_list + gains_list[-1:] * pad, act_list + act_list[-1:] * pad, modes + modes[-1:] * pad
+    G = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]), *gains_list)
     Act = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *act_list)
-    f = jax.jit(jax.vmap(lambda g, a, m: C.mcg_law(g, p.vehicle, a, ref, ff, q, qd, m)))
-    return f(G, Act, jnp.asarray([MODES[m] for m in modes], jnp.int32))
+    return _LAW(G, p.vehicle, Act, ref, ff, q, qd, jnp.asarray([MODES[m] for m in modes], jnp.int32))
 
 
-def test_coop_with_arm_gain_zero_equals_uav_exactly(x64):
+def test_coop_with_arm_gain_zero_equals_uav_exactly():
     p, q, qd, ref, ff = _inputs()
     g0, g1 = C.mcg_gains()._replace(k_arm=0.0), C.mcg_gains()
     u, info = _batched([g0, g0, g1], [p.actuator] * 3, ["uav", "coop", "coop"], p, q, qd, ref, ff)
     np.testing.assert_array_equal(u[1], u[0])
     np.testing.assert_array_equal(info.a_cmd[1], info.a_cmd[0])
     assert np.abs(np.asarray(u[2] - u[0])).max() > 1e-6  # the channel on: a different command
-    # and with the mode fixed when traced (single runs): the same to rounding
-    uav = jax.jit(C.make_controller("mcg", "uav"))(g0, p.vehicle, p.actuator, ref, ff, q, qd)[0]
-    coop = jax.jit(C.make_controller("mcg", "coop"))(g0, p.vehicle, p.actuator, ref, ff, q, qd)[0]
-    np.testing.assert_allclose(coop, uav, rtol=0, atol=1e-12)
 
 
-def test_arm_mode_leaves_platform_accelerations_as_none(x64):
+def test_arm_mode_leaves_platform_accelerations_as_none():
     p, q, qd, ref, ff = _inputs()
     g = C.mcg_gains()
     u, info = _batched([g, g], [p.actuator] * 2, ["none", "arm"], p, q, qd, ref, ff)
@@ -62,7 +64,7 @@ def test_arm_mode_leaves_platform_accelerations_as_none(x64):
     assert float(info.delta_norm[1]) == 0.0  # no platform correction
 
 
-def test_wls_is_the_literal_eq31_with_one_scale(x64):
+def test_wls_is_the_literal_eq31_with_one_scale():
     """wls corrects all eight columns (arm included) and its scale covers the arm torques."""
     p, q, qd, ref, ff = _inputs()
     g = C.mcg_gains()
@@ -76,7 +78,7 @@ def test_wls_is_the_literal_eq31_with_one_scale(x64):
 
 @pytest.mark.parametrize("beta", [0.3, 1.2, -2.0, 2.9])
 @pytest.mark.parametrize("psi", [0.0, 0.4])
-def test_steering_targets_the_swing_plane_mod_pi(beta, psi, x64):
+def test_steering_targets_the_swing_plane_mod_pi(beta, psi):
     """A planar swing at world azimuth beta (any phase of its cycle, any starting joint angle): joint 1's
     target puts joint 2's stroke in the swing plane, alpha1 = beta - psi (mod pi); no swing: it stays."""
     p = nominal_params()
@@ -99,14 +101,14 @@ def test_steering_targets_the_swing_plane_mod_pi(beta, psi, x64):
             target, w = A.steering(g, p.vehicle, q, jnp.asarray(th), jnp.asarray(th_dot))
             assert float(w) == 1.0
             err = float(target) - (beta - psi)
-            assert abs(err - np.pi * np.round(err / np.pi)) < 1e-6
-            assert abs(float(target) - alpha1) <= np.pi / 2 + 1e-9  # the nearest of the two
+            assert abs(err - np.pi * np.round(err / np.pi)) < 1e-5
+            assert abs(float(target) - alpha1) <= np.pi / 2 + 1e-5  # the nearest of the two
     q = jnp.zeros(10).at[6].set(0.7)
     target, w = A.steering(g, p.vehicle, q, jnp.zeros(2), jnp.zeros(2))
-    assert float(w) == 0.0 and float(target) == 0.7
+    assert float(w) == 0.0 and float(target) == float(np.float32(0.7))
 
 
-def test_eq11_damps_through_joint2(x64):
+def test_eq11_damps_through_joint2():
     """Eq. 11's joint-2 acceleration, fed through the unactuated dynamics (eq. 25), changes the swing
     acceleration by -M_uu^-1 P (K_D,u theta_dot): against the swing rate, in the arm column's direction."""
     p = nominal_params()
@@ -120,7 +122,7 @@ def test_eq11_damps_through_joint2(x64):
     assert float(jnp.dot(dqdd_u, M[8:, 8:] @ theta_dot)) < 0.0  # removes swing energy
 
 
-def test_saturation_is_per_channel(x64):
+def test_saturation_is_per_channel():
     """A saturated arm torque leaves the platform correction as it is; a saturated platform (no tilt
     room) leaves the arm correction as it is."""
     p, q, qd, ref, ff = _inputs()

@@ -81,7 +81,8 @@ def test_gradient_of_metric_wrt_gains_is_finite():
 
 
 def test_forced_divergence_is_marked_and_isolated(tendon_plant):
-    """A vehicle with destabilizing gains diverges inside a batch; its neighbours equal their single runs."""
+    """A vehicle with destabilizing gains diverges inside a batch; its neighbours equal the same vehicles
+    in a batch without it (one compiled program serves both batches)."""
     n = 3000
     p = nominal_params()
     good = C.pd_gains()
@@ -92,10 +93,10 @@ def test_forced_divergence_is_marked_and_isolated(tendon_plant):
     from mjx_quadarm.rollout import stack_trees, index_tree
 
     mc = jax.device_get(batch(stack_trees([good, bad, good])))
-    single = jax.device_get(jax.jit(lambda g: roll(p, p.vehicle, g, sp)[0])(good))
+    clean = jax.device_get(batch(stack_trees([good, good, good])))
     res = [metrics.finalize(T.Scenario.STEP, index_tree(mc, i), T.window("step", sp), 1e-3) for i in range(3)]
     assert res[1]["status"] == "diverged" and np.isfinite(res[1]["status_time_s"])
     for i in (0, 2):
         assert res[i]["status"] != "diverged"
-        for a, b in zip(jax.tree_util.tree_leaves(index_tree(mc, i)), jax.tree_util.tree_leaves(single)):
+        for a, b in zip(jax.tree_util.tree_leaves(index_tree(mc, i)), jax.tree_util.tree_leaves(index_tree(clean, 1))):
             np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5, atol=1e-6)

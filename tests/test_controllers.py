@@ -113,16 +113,26 @@ def _controller_inputs(seed=12):
     return p, q, qd, ref, ff
 
 
-@pytest.mark.parametrize("mode", ["arm", "uav", "coop", "wls"])
-def test_k_coup_zero_equals_no_compensation(mode, x64):
+def _law_over_modes(gains_list, modes, p, ref, ff, q, qd):
+    """The mcg law with ``mode`` as int32 batch data, one lane per (gains, mode), in one compile."""
+    G = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v, q.dtype) for v in x]), *gains_list)
+    f = jax.jit(jax.vmap(lambda g, m: C.mcg_law(g, p.vehicle, p.actuator, ref, ff, q, qd, m)))
+    return f(G, jnp.asarray([C.mode_index(m) for m in modes], jnp.int32))
+
+
+def test_k_coup_zero_equals_no_compensation(x64):
     p, q, qd, ref, ff = _controller_inputs()
-    none, with_mode = jax.jit(C.make_controller("mcg", "none")), jax.jit(C.make_controller("mcg", mode))  # (eager is slow)
-    u0, _ = none(C.mcg_gains(), p.vehicle, p.actuator, ref, ff, q, qd)
-    u_m, info = with_mode(C.mcg_gains(k_coup=0.0), p.vehicle, p.actuator, ref, ff, q, qd)
-    np.testing.assert_allclose(u_m, u0, atol=1e-12)
-    assert float(info.delta_norm) == 0.0
-    u_1, info1 = with_mode(C.mcg_gains(k_coup=1.0), p.vehicle, p.actuator, ref, ff, q, qd)
-    assert float(info1.delta_norm) > 0.0 or float(abs(info1.delta_arm)) > 0.0
+    modes = ["none", "arm", "uav", "coop", "wls"]
+    g0, g1 = C.mcg_gains(k_coup=0.0), C.mcg_gains(k_coup=1.0)
+    u, info = _law_over_modes([g0] * 5 + [g1] * 4, modes + modes[1:], p, ref, ff, q, qd)
+    for i in range(1, 5):
+        np.testing.assert_array_equal(u[i], u[0], err_msg=modes[i])
+        assert float(info.delta_norm[i]) == 0.0 and float(info.delta_arm[i]) == 0.0
+    for i in range(5, 9):  # k_coup = 1: each mode corrects
+        assert float(info.delta_norm[i]) > 0.0 or abs(float(info.delta_arm[i])) > 0.0, modes[i - 4]
+    # the mode fixed when traced (single runs) gives the batched command
+    u_none, _ = jax.jit(C.make_controller("mcg", "none"))(g1, p.vehicle, p.actuator, ref, ff, q, qd)
+    np.testing.assert_allclose(u_none, u[0], rtol=0, atol=1e-12)
 
 
 def test_mcg_realizes_a_feasible_command_exactly(x64):
@@ -134,11 +144,11 @@ def test_mcg_realizes_a_feasible_command_exactly(x64):
     ref = T.Reference(jnp.array([0.0, 0.0, 3.5]), jnp.zeros(3), jnp.array([0.0, 0.0, 0.3]), jnp.asarray(0.0))
     ff = C.AttitudeFF(jnp.zeros(3), jnp.zeros(3))
     g = C.mcg_gains()
-    for mode in ("none", "coop"):
-        u, _ = C.make_controller("mcg", mode)(g, p.vehicle, p.actuator, ref, ff, q, qd)
-        qdd = dyn.forward_dynamics(p.vehicle, q, qd, u)
-        a_z = 0.3 + g.kd_pos[2] * (0.0 - 0.1) + g.kp_pos[2] * 0.5
-        np.testing.assert_allclose(qdd, jnp.zeros(10).at[2].set(a_z), atol=1e-9)
+    u, _ = _law_over_modes([g, g], ["none", "coop"], p, ref, ff, q, qd)
+    qdd = jax.vmap(lambda uu: dyn.forward_dynamics(p.vehicle, q, qd, uu))(u)
+    a_z = 0.3 + g.kd_pos[2] * (0.0 - 0.1) + g.kp_pos[2] * 0.5
+    for row in qdd:
+        np.testing.assert_allclose(row, jnp.zeros(10).at[2].set(a_z), atol=1e-9)
 
 
 def test_pd_rejects_swing_modes():

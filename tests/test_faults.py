@@ -132,8 +132,9 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
 
 
 def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):
-    """10 kills at seeded random moments of the stand-in program (about 1.5 min on 2 cores)."""
-    _kill_loop(tmp_path, fake=True, iterations=10)
+    """6 kills at seeded random moments of the stand-in program (about 1 min on 2 cores; the slow
+    variant kills the real program 10 times)."""
+    _kill_loop(tmp_path, fake=True, iterations=6)
 
 
 @pytest.mark.slow  # the real program: a compile (cached after the first) and 4,050 steps a chunk

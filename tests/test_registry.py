@@ -56,11 +56,21 @@ horizon_s = 4.5
 """
 
 
-def test_registered_controller_runs_and_sweeps(registered, tmp_path, capsys):
+def _run(tmp_path):
     assert cli.main(["run", "--scenario", "square", "--controller", "softpd", "--mass", "0.24", "--length", "1.15",
                      "--speed", "1.5", "--horizon", "4.5", "--out", str(tmp_path / "run"), "--no-plot"]) == 0
     run = pd.read_parquet(tmp_path / "run" / "metrics.parquet")
     assert run["controller"][0] == "softpd" and run["status"][0] == "ok"
+    return run
+
+
+def test_registered_controller_runs(registered, tmp_path):
+    _run(tmp_path)
+
+
+@pytest.mark.slow  # compiles the sweep program with every law beside the new one: ~95 s on 2 cores (CI's budget)
+def test_registered_controller_runs_and_sweeps(registered, tmp_path, capsys):
+    run = _run(tmp_path)
     res = engine.sweep(spec.parse(SPEC), tmp_path / "sweep", progress=False)
     rows = res.rows.set_index("controller")
     assert res.n_programs == 1 and set(rows.index) == {"pd", "softpd"}

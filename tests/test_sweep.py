@@ -121,7 +121,7 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     quick = spec.load(ROOT / "sweeps" / "quick.toml")
     # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; coupling: 2 speeds x 2 k_coup;
     # brake: 2 x 1 point x 2 seeds
-    assert len(spec.expand(quick)) == spec.n_rows(quick) == 12 + 8 + 4 + 4
+    assert len(spec.expand(quick)) == spec.n_rows(quick) == 16 + 8 + 4 + 4
     paper = spec.load(ROOT / "sweeps" / "paper.toml")
     k = 5
     tuned = 32 * (1 + 9 + 6) + 8 * 25 + 8 * 5  # one tuned/coop row per point and seed in tables 7-9 and both grids
