@@ -41,6 +41,7 @@ def test_thrust_and_torque_clipping():
         assert c.passed, c
 
 
+@pytest.mark.slow  # quadarm validate runs the same check, and test_sweep's sweep rows equal single runs; CI's budget
 def test_batched_equals_looped():
     batched, looped = V.batched_and_looped()
     np.testing.assert_allclose(batched, looped, atol=1e-5)
