@@ -395,11 +395,20 @@ def window(scenario: Scenario | str, sp: ScenarioParams):
     return SCENARIOS.get(scenario).window(sp)
 
 
+def _interval_at(field: str, index, sp: ScenarioParams, dtype):
+    """A ``ScenarioDef`` interval (``window`` or ``entry``) of the scenario with registry index ``index``
+    (batch data, or a Python int), as two arrays."""
+    def of(d):
+        return tuple(jnp.asarray(x, dtype) for x in getattr(d, field)(sp))
+
+    if _concrete(index):
+        return of(SCENARIOS.entries()[int(index)])
+    return _select(index, [of(d) for d in SCENARIOS.entries()])
+
+
 def window_at(index, sp: ScenarioParams, dtype=jnp.float32):
     """``window`` of the scenario with registry index ``index`` (batch data), as two arrays."""
-    if _concrete(index):
-        return tuple(jnp.asarray(x, dtype) for x in SCENARIOS.entries()[int(index)].window(sp))
-    return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.window(sp)) for d in SCENARIOS.entries()])
+    return _interval_at("window", index, sp, dtype)
 
 
 def entry(scenario: Scenario | str, sp: ScenarioParams):
@@ -409,9 +418,7 @@ def entry(scenario: Scenario | str, sp: ScenarioParams):
 
 def entry_at(index, sp: ScenarioParams, dtype=jnp.float32):
     """``entry`` of the scenario with registry index ``index`` (batch data), as two arrays."""
-    if _concrete(index):
-        return tuple(jnp.asarray(x, dtype) for x in SCENARIOS.entries()[int(index)].entry(sp))
-    return _select(index, [tuple(jnp.asarray(x, dtype) for x in d.entry(sp)) for d in SCENARIOS.entries()])
+    return _interval_at("entry", index, sp, dtype)
 
 
 def settle_kind(index):
