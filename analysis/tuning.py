@@ -1,13 +1,15 @@
 """``DIR/TUNING.md``: what ``quadarm tune`` did and whether the tuned gains beat Table 4 on held-out rollouts.
 
-Two held-out measures, both on the sweep's own Monte-Carlo vehicles (``sweep.base_seed``, not the
-training's ``tune.base_seed``) and on the sweep's plant:
+Everything is measured on the sweep's own Monte-Carlo vehicles (``sweep.base_seed``, not the
+training's ``tune.base_seed``), on the sweep's plant with its sensor noise and gusts:
 
-- the tuning loss itself (forward only, no sensor noise, over the training time span), Table 4's
-  mcg gains at ``k_coup = 1`` against the tuned gains, paired by vehicle;
+- the front (a ``tune.front``): per loss weighting, its gains against Table 4's mcg gains at
+  ``k_coup = 1`` on the validation pairs (the training points on the training's vehicles, where the
+  weighting is chosen) and on the held-out pairs (where it is judged), paired by (point, seed);
+  the Pareto plot ``tuning/pareto.png`` (mean rms error against mean max swing, pd and Table 4 at
+  several ``k_coup`` on the same axes);
 - the sweep's metrics (rms tracking error, max swing, status) of the ``tuned`` rows against the
-  same experiment's ``mcg/<mode>`` rows at ``k_coup = 1`` (and ``pd`` where present), with the
-  spec's sensor noise and gusts, paired by (point, seed).
+  same experiment's ``mcg/<mode>`` rows at ``k_coup = 1`` (and ``pd`` where present).
 
 Cells are means with 95 % Student-t intervals (``tables.cell``); changes are
 ``100 (tuned - baseline) / baseline`` (negative: the tuned gains are better).
@@ -21,7 +23,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .tables import K_COUP_TABLE, cell, markdown_lines, mean_ci_text
+from mjx_quadarm import front as F
+from mjx_quadarm.controllers import mcg_gains
+
+from .tables import K_COUP_TABLE, cell, markdown_lines
 
 GAIN_FIELDS = ("kp_pos", "kd_pos", "kp_att", "kd_att", "kp_arm", "kd_arm", "swing_stiffness", "swing_damping",
                "k_coup")
@@ -38,31 +43,12 @@ def _change(base: float, new: float) -> float:
 
 
 def gains_table(initial, tuned) -> pd.DataFrame:
-    from mjx_quadarm.controllers import mcg_gains
-
     t4 = mcg_gains(K_COUP_TABLE)
     return pd.DataFrame([{"gain": k, "Table 4": _vec(getattr(t4, k)), "start (projected)": _vec(getattr(initial, k)),
                           "tuned": _vec(getattr(tuned, k)),
                           "tuned / Table 4": _vec(np.asarray(getattr(tuned, k), float) / np.asarray(getattr(t4, k),
                                                                                                        float))}
                          for k in GAIN_FIELDS])
-
-
-def heldout_loss_table(held: pd.DataFrame) -> pd.DataFrame:
-    """Per experiment: mean held-out loss of Table 4 and tuned gains, paired change, vehicles improved."""
-    out = []
-    key = ["experiment", "scenario", "mode", "m_p", "l_p", "speed", "seed"]
-    for exp, g in held.groupby("experiment", sort=False):
-        piv = g.pivot_table(index=key, columns="gains", values="loss")
-        base, new = piv["table4"].to_numpy(float), piv["tuned"].to_numpy(float)
-        ok = np.isfinite(base) & np.isfinite(new)
-        out.append({"experiment": exp, "vehicles": int(len(piv)),
-                    "of which training points": int(g[g["gains"] == "tuned"]["in_training"].sum()),
-                    "Table 4 loss": mean_ci_text(base), "tuned loss": mean_ci_text(new),
-                    "change [%]": f"{_change(base[ok].mean(), new[ok].mean()):+.1f}" if ok.any() else "—",
-                    "vehicles improved": f"{int((new[ok] < base[ok]).sum())}/{int(ok.sum())}",
-                    "non-finite": int((~ok).sum())})
-    return pd.DataFrame(out)
 
 
 def _baseline_rows(rows: pd.DataFrame, mode: str) -> pd.DataFrame:
@@ -106,11 +92,80 @@ def heldout_metrics(rows: pd.DataFrame) -> tuple[pd.DataFrame, dict]:
     return pd.DataFrame(recs), summary
 
 
-def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame, rows: pd.DataFrame) -> Path:
-    """Write ``out/TUNING.md`` (and ``out/tuning/heldout_metrics.csv``); return its path."""
+def _paired_text(p) -> str:
+    return (f"rms {p.rms_a:.4f} → {p.rms_b:.4f} m ({100 * p.rms_change:+.1f} %, lower in {p.rms_lower}/{p.n_pairs}); "
+            f"max swing {p.swing_a:.2f} → {p.swing_b:.2f} deg ({100 * p.swing_change:+.1f} %, lower in "
+            f"{p.swing_lower}/{p.n_pairs}); left domain {p.left_a} → {p.left_b}; diverged {p.diverged_a} → "
+            f"{p.diverged_b}")
+
+
+def front_table(result, held: pd.DataFrame | None) -> pd.DataFrame:
+    """One row per weighting: training loss, validation and held-out comparisons with Table 4."""
+    info, out = result.info, []
+    for i, w in enumerate(info["weightings"]):
+        b = info["per_weighting"].get(str(i), info["per_weighting"].get(i, {}))
+        rec = {"weighting": f"w{i}" + (" (chosen)" if i == info["chosen"] else ""), "swing weight": f"{w[1]:g}",
+               "training loss": f"{b.get('loss_start', float('nan')):.4g} → {b.get('loss_best', float('nan')):.4g}"}
+        if result.validation is not None:
+            v = F.paired(result.validation, F.TABLE4, f"w{i}")
+            rec["validation rms / swing [%]"] = f"{100 * v.rms_change:+.1f} / {100 * v.swing_change:+.1f}"
+            rec["validation dominates"] = "yes" if v.dominates else "no"
+        if held is not None:
+            h = F.paired(held, F.TABLE4, f"w{i}")
+            rec["held-out rms / swing [%]"] = f"{100 * h.rms_change:+.1f} / {100 * h.swing_change:+.1f}"
+            rec["held-out lower (rms, swing)"] = f"{h.rms_lower}, {h.swing_lower} of {h.n_pairs}"
+            rec["held-out left domain"] = f"{h.left_b} (Table 4: {h.left_a})"
+            rec["held-out dominates"] = "yes" if h.dominates else "no"
+        out.append(rec)
+    return pd.DataFrame(out)
+
+
+def plot_front(held: pd.DataFrame, chosen: str, path: Path, title: str):
+    """Mean rms error against mean max swing over the held-out pairs, one point per candidate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = held[held["status"] != "diverged"]
+    g = ok.groupby("candidate", sort=False).agg(rms=("rms_error_m", "mean"), swing=("max_swing_deg", "mean"),
+                                                 kind=("kind", "first"), k=("k_coup", "first"),
+                                                 w=("swing_weight", "first"))
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    t4 = g[g["kind"] == "table4"].sort_values("k")
+    ax.plot(t4["swing"], t4["rms"], "s-", color="C0", label="Table 4 mcg gains, k_coup 0 … 1")
+    for _, r in t4.iterrows():
+        ax.annotate(f"k={r['k']:g}", (r["swing"], r["rms"]), fontsize=7, xytext=(4, 3), textcoords="offset points")
+    tu = g[g["kind"] == "tuned"].sort_values("w")
+    ax.plot(tu["swing"], tu["rms"], "o-", color="C3", label="tuned, one per swing weight")
+    for name, r in tu.iterrows():
+        ax.annotate(f"{r['w']:g}", (r["swing"], r["rms"]), fontsize=7, xytext=(4, -9), textcoords="offset points")
+    if chosen in g.index:
+        ax.plot(g.loc[chosen, "swing"], g.loc[chosen, "rms"], "*", ms=15, color="C3", mec="k", label="chosen")
+    if "pd" in g.index:
+        ax.plot(g.loc["pd", "swing"], g.loc["pd", "rms"], "^", color="C2", ms=8, label="pd")
+    ax.set_xlabel("mean max swing over held-out pairs [deg]")
+    ax.set_ylabel("mean rms tracking error [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None, rows: pd.DataFrame) -> Path:
+    """Write ``out/TUNING.md`` (``out/tuning/heldout_metrics.csv``, and with a front ``pareto.png``)."""
     out = Path(out)
     info, ts, hist = result.info, spec.tune, result.history
+    ch = hist[hist["weighting"] == info["chosen"]] if "weighting" in hist else hist
     rate = info["vehicle_steps_per_evaluation"] / info["seconds_per_step_median"]
+    span = (f"{ts.n_windows} windows of {ts.window_s:g} s side by side ({info['n_windows_per_step']} windows per "
+            f"step), each from the state of a forward reference rollout, re-anchored every {ts.reanchor_every} "
+            f"steps; gradient through each window only (reverse mode, `jax.checkpoint` per step)"
+            if ts.gradient == "reverse" else
+            f"one unbroken rollout per vehicle from {ts.start_s:g} s to {ts.horizon_s:g} s, differentiated exactly "
+            f"by forward mode (`jax.jacfwd`, {info['n_params']} tangents)")
     lines = [f"# Tuning report: {spec.name}", "",
              f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{out}`; tuning on {info['device']} "
              f"(jax {info['jax_version']}, mjx_quadarm {info['package_version']}, commit {info['git_commit']}, "
@@ -118,35 +173,56 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame, rows:
              "## Training", "",
              f"- mcg/{ts.mode.value} on the **{ts.plant.value}** plant; {info['n_vehicles']} vehicles "
              f"({sum(len(t.points) for t in ts.train)} points x {len(ts.seeds)} Monte-Carlo seeds of base seed "
-             f"{ts.base_seed}; perturbed parameters, no sensor noise, no gust).",
+             f"{ts.base_seed}; perturbed parameters, no sensor noise, no gust); {info['n_params']} tuned reals.",
              "- Points: " + "; ".join(f"{t.scenario.value} " + ", ".join(f"({a:g} kg, {b:g} m, {c:g} m/s)"
                                                                          for a, b, c in t.points) for t in ts.train)
              + ".",
-             f"- Span: forward to {ts.start_s:g} s without gradient, then {ts.n_windows} windows of {ts.window_s:g} s "
-             f"to {ts.horizon_s:g} s (gradient stopped between windows, `jax.checkpoint` per step).",
-             f"- Loss weights (tracking, swing, effort, domain): {', '.join(f'{w:g}' for w in ts.weights)}.",
+             f"- Span: forward to {ts.start_s:g} s without gradient, then {span}.",
+             "- Loss weightings (tracking, swing, effort, domain): "
+             + "; ".join(", ".join(f"{x:g}" for x in w) for w in ts.weightings) + ".",
              f"- Adam, learning rate {ts.learning_rate:g}, gradient clipped to global norm {ts.clip_norm:g}, "
-             f"{ts.steps} steps; start: Table 4 projected into Assumption 2 with k_coup {ts.init_k_coup:g}.",
-             f"- **Time per optimizer step: {info['seconds_per_step_median']:.2f} s** (median; {rate:.3g} "
-             f"vehicle-steps/s forward and backward) on {info['device']}; compile {info['compile_s']:.0f} s; "
-             f"all steps {info['seconds_total']:.0f} s.",
-             f"- Training loss {info['loss_start']:.5g} at the start, {info['loss_best']:.5g} at the best step "
-             f"{info['best_step']} ({_change(info['loss_start'], info['loss_best']):+.1f} %); "
-             f"{info['n_not_finite']} non-finite steps.",
-             "- Loss terms (unweighted means over the training vehicles), start → best: " + ", ".join(
-                 f"{k} {hist[f'term_{k}'].iloc[0]:.4g} → {hist[f'term_{k}'].iloc[info['best_step']]:.4g}"
-                 for k in ("tracking", "swing", "effort", "domain") if f"term_{k}" in hist)
+             f"{ts.steps} steps per weighting; start: Table 4 projected into Assumption 2 with k_coup "
+             f"{ts.init_k_coup:g}.",
+             f"- **Time per optimizer step: {info['seconds_per_step_median']:.2f} s** (median, reference rollouts "
+             f"included; {rate:.3g} window-steps/s) on {info['device']}; a reference rollout "
+             f"{info['seconds_anchor_median']:.2f} s; compile {info['compile_s']:.0f} s; all steps "
+             f"{info['seconds_total']:.0f} s; matmul precision {info['matmul_precision']}.",
+             f"- Guards: {info['n_not_finite']} non-finite steps, {info['n_windows_left_out']} windows left out as "
+             f"not finite (over all steps and weightings).",
+             f"- Chosen weighting w{info['chosen']}: training loss {info['loss_start']:.5g} at the start, "
+             f"{info['loss_best']:.5g} at its best fresh step {info['best_step']} "
+             f"({_change(info['loss_start'], info['loss_best']):+.1f} %).",
+             "- Loss terms of the chosen weighting (unweighted means), start → best: " + ", ".join(
+                 f"{k} {ch[f'term_{k}'].iloc[0]:.4g} → {ch.loc[ch['step'] == info['best_step'], f'term_{k}'].iloc[0]:.4g}"
+                 for k in ("tracking", "swing", "effort", "domain") if f"term_{k}" in ch)
              + " (tracking in m², swing in rad²).", "",
-             f"![loss curve]({Path('tuning') / 'loss_curve.png'})", "",
-             "## Gains", ""] + markdown_lines(gains_table(result.initial, result.gains)) + [
-             "", "Assumption 2 (violation <= 0 holds): " + ", ".join(f"{k}: {v:+.3g}"
-                                                                       for k, v in info["violations"].items()) + ".",
-             "", "## Held-out tuning loss", "",
-             f"The training loss (forward only, {spec.plant.value} plant, no sensor noise) on the vehicles of the "
-             f"`tuned` rows: the sweep's Monte-Carlo seeds (base seed {spec.base_seed}), Table 4 (k_coup 1) vs tuned.",
-             ""] + markdown_lines(heldout_loss_table(held))
+             f"![loss curve]({Path('tuning') / 'loss_curve.png'})", ""]
+    if len(ts.weightings) > 1:
+        chosen = f"w{info['chosen']}"
+        lines += ["## The front", "",
+                  "Each weighting tuned from the same start; its gains and Table 4's (k_coup 1) flown on the same "
+                  f"pairs ({spec.plant.value} plant, sensor noise): validation = the training points on their first "
+                  f"8 training vehicles (the weighting is chosen there: both means lower, no more domain exits, "
+                  f"largest smaller improvement), held-out = the `tuned` rows' points and the sweep's vehicles.",
+                  ""] + markdown_lines(front_table(result, held))
+        if held is not None:
+            plot_front(held, chosen, out / "tuning" / "pareto.png",
+                       f"{spec.name}: held-out pairs ({held[held['candidate'] == F.TABLE4].shape[0]}), "
+                       f"{spec.plant.value} plant")
+            h = F.paired(held, F.TABLE4, chosen)
+            verdict = ("**The chosen gains dominate Table 4 on the held-out pairs.**" if h.dominates else
+                       "**The chosen gains do not dominate Table 4 on the held-out pairs** (see the front: no "
+                       "weighting lowers both means there without more domain exits)" if not any(
+                           F.paired(held, F.TABLE4, f"w{i}").dominates for i in range(len(ts.weightings))) else
+                       "**The chosen gains do not dominate Table 4 on the held-out pairs**, though another "
+                       "weighting of the front does (the validation pairs chose otherwise)")
+            lines += ["", f"Chosen {chosen} against Table 4 over {h.n_pairs} held-out (point, seed) pairs: "
+                          + _paired_text(h) + ". " + verdict, "", "![Pareto front](tuning/pareto.png)", ""]
+    lines += ["## Gains", ""] + markdown_lines(gains_table(result.initial, result.gains)) + [
+        "", "Assumption 2 (violation <= 0 holds): " + ", ".join(f"{k}: {v:+.3g}" for k, v in info["violations"].items())
+        + ".", ""]
     metrics, summ = heldout_metrics(rows)
-    lines += ["", "## Held-out sweep metrics", "",
+    lines += ["## Held-out sweep metrics", "",
               f"Each experiment's rows from the sweep engine ({spec.plant.value} plant, the spec's sensor noise and "
               f"gusts), mean ± 95 % interval over seeds and points.", ""] + markdown_lines(metrics)
     if summ:
@@ -160,9 +236,10 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame, rows:
                       f"{summ['new_left_domain']}."]
         (out / "tuning").mkdir(parents=True, exist_ok=True)
         metrics.to_csv(out / "tuning" / "heldout_metrics.csv", index=False)
-    lines += ["", "Files: `tuning/gains.toml` (the tuned gains: `quadarm run --controller tuned --gains ...`, "
-                  "`sweep.gains = ...`), `tuning/initial.toml`, `tuning/history.parquet`, "
-                  "`tuning/heldout_loss.parquet`, `tuning/tune.json`, the sweep rows under `rows/`.", ""]
+    lines += ["", "Files: `tuning/gains.toml` (the chosen gains: `quadarm run --controller tuned --gains ...`, "
+                  "`sweep.gains = ...`), `tuning/initial.toml`, `tuning/front/` (each weighting's gains), "
+                  "`tuning/history.parquet`, `tuning/validation.parquet`, `tuning/heldout_front.parquet`, "
+                  "`tuning/tune.json`, the sweep rows under `rows/`.", ""]
     path = out / "TUNING.md"
     path.write_text("\n".join(lines))
     return path

@@ -84,7 +84,10 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     args = jax.device_put(_inputs(batch, controller, n_steps, mode))
     carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
     t0 = time.perf_counter()
-    compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile()
+    from .numerics import precise
+
+    with precise():
+        compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile()
     t_compile = time.perf_counter() - t0
     return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile
 
@@ -112,7 +115,10 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
     fn = jax.vmap(one)
     args = jax.device_put((inp.m_p, inp.l_p))
     t0 = time.perf_counter()
-    compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
+    from .numerics import precise
+
+    with precise():
+        compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
     t_compile = time.perf_counter() - t0
     return batch * n_steps / _time(compiled, args, repeats), t_compile
 

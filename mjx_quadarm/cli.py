@@ -127,14 +127,15 @@ def _cmd_tune(args) -> int:
         return _interrupted()
     info = result.info
     print((f"reused the tuning under {args.out}/tuning: " if result.reused else "tuned: ") +
-          f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (step {info['best_step']} of "
-          f"{len(result.history) - 1}), {info['seconds_per_step_median']:.2f} s per optimizer step on "
-          f"{info['device']}")
-    from analysis.tuning import heldout_loss_table, heldout_metrics
+          f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (weighting w{info.get('chosen', 0)}, step "
+          f"{info['best_step']} of {info['tune']['steps']}), {info['seconds_per_step_median']:.2f} s per optimizer "
+          f"step on {info['device']}")
+    from analysis.tuning import front_table, heldout_metrics
 
-    print(format_table(heldout_loss_table(held)))
+    if held is not None:
+        print(format_table(front_table(result, held)))
+        print()
     metrics, _ = heldout_metrics(res.rows)
-    print()
     print(format_table(metrics))
     print(f"\nwrote {args.out}/tuning/gains.toml and {path}")
     return 0

@@ -89,7 +89,7 @@ def init(dtype=jnp.float32) -> MetricsCarry:
                         z - jnp.inf, z + jnp.nan, z, jnp.zeros(2, dtype), z - jnp.inf, z - jnp.inf)
 
 
-ESTIMATE_BAND = 0.05  # an estimate within 5 % of the truth has converged (issue 7)
+ESTIMATE_BAND = 0.05  # an estimate within 5 % of the truth has converged (SPEC 7)
 
 
 def update_estimate(c: MetricsCarry, t, m_hat, mp_true, mp_effective=None) -> MetricsCarry:

@@ -15,6 +15,7 @@ from .estimation import ACCELERATIONS
 from .controllers import VARIANTS, check_mode, default_gains, law_of
 from .io import Q_NAMES, U_NAMES, provenance, true_param_columns, write_parquet_atomic
 from .mjcf import PlantKind
+from .numerics import precise
 from .params import nominal_params, thrust_bounds
 from .sweep.spec import L_P_MAX
 from .outdir import check_writable
@@ -150,7 +151,8 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     extras = default_extras(n_active)
     extras = extras._replace(rls=extras.rls._replace(acceleration=jnp.asarray(ACCELERATIONS.index(rls_acceleration),
                                                                               jnp.int32)))
-    mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, extras))
+    with precise():  # traced at this first call
+        mc, samples = jax.device_get(roll(params, ctrl_model, gains, sp, extras))
     row = metrics.finalize(scenario, mc, window, params.actuator.dt)
     inputs = {
         "scenario": scenario, "controller": controller, "mode": mode,

@@ -1,4 +1,4 @@
-"""Gain tuning (issue 6), part one: a parameterization of the mcg gains that keeps Assumption 2.
+"""Gain tuning, part one: a parameterization of the mcg gains that keeps Assumption 2; the loss terms.
 
 Gradient descent works on unconstrained reals ``TunableParams``; ``to_gains`` maps them to
 ``MCGGains`` that satisfy, for every value of the reals, the stability conditions of the paper's
@@ -29,7 +29,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import interrupt
 from .controllers import LAWS, MCGGains, mode_index
 from .loop import Loop, Row, default_extras
 from .params import VehicleParams
@@ -149,7 +148,8 @@ class LossWeights(NamedTuple):
     domain: float = 100.0
 
 
-def _loss_terms(q, u, p_ref, model: VehicleParams):
+def loss_terms(q, u, p_ref, model: VehicleParams):
+    """The four per-step terms of ``LossWeights`` (unweighted) at the true state ``q`` and command ``u``."""
     e = q[0:3] - p_ref
     swing2 = q[8] ** 2 + q[9] ** 2
     hover = model.m_total * model.g
@@ -190,7 +190,7 @@ def make_gain_loss(plant, mode: str, scenario: str, window_steps: int, n_windows
 
         def step_with(g, carry, k):
             carry, view = loop.step(plant_params, model, row_of(g), extras, carry, k)
-            return carry, _loss_terms(view.q, view.u, view.ref.p, model)
+            return carry, loss_terms(view.q, view.u, view.ref.p, model)
 
         def step(carry, k):
             return step_with(gains, carry, k)
@@ -234,40 +234,3 @@ def make_window_loss(plant, mode: str, scenario: str, window_steps: int, n_windo
 
 def global_norm(tree) -> jnp.ndarray:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree_util.tree_leaves(tree)))
-
-
-def optimize(value_and_grad, raw0: TunableParams, optimizer, n_steps: int, log=None):
-    """Plain optax loop; ``value_and_grad(raw) -> ((loss, aux), grads)`` (jitted by the caller).
-
-    Evaluates the start and the parameters after each of the ``n_steps`` updates (``n_steps + 1``
-    evaluations). Returns ``(last, best, history)``: the last parameters, those of the lowest
-    finite loss seen, and one record per evaluation (step, loss, gradient norm, the loss terms,
-    wall time). Steps whose loss or gradient is not finite are skipped (parameters kept).
-    """
-    import time
-
-    import optax
-
-    raw, state = raw0, optimizer.init(raw0)
-    best, best_loss = raw0, np.inf
-    history = []
-    for i in range(n_steps + 1):
-        interrupt.check()  # a Ctrl-C stops between optimizer steps (quadarm tune, sweeps with [tune])
-        t0 = time.perf_counter()
-        (value, aux), grads = value_and_grad(raw)
-        gnorm = float(global_norm(grads))
-        value = float(value)
-        finite = bool(np.isfinite(value) and np.isfinite(gnorm))
-        rec = {"step": i, "loss": value, "grad_norm": gnorm, "finite": finite}
-        if aux is not None:
-            rec.update({f"term_{k}": float(v) for k, v in zip(LossWeights._fields, np.ravel(np.asarray(aux)))})
-        if finite and value < best_loss:
-            best, best_loss = raw, value
-        if finite and i < n_steps:
-            updates, state = optimizer.update(grads, state, raw)
-            raw = optax.apply_updates(raw, updates)
-        rec["wall_s"] = time.perf_counter() - t0
-        history.append(rec)
-        if log is not None:
-            log(rec)
-    return raw, best, history

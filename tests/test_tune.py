@@ -37,6 +37,8 @@ TUNE = """
 [tune]
 mode = "coop"
 steps = 2
+front = [1.0, 10.0]
+reanchor_every = 2
 start_s = 0.5
 horizon_s = 0.7
 window_s = 0.1
@@ -156,12 +158,16 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["tune", str(p), "--out", str(out), "--no-progress"]) == 0
     hist = pd.read_parquet(out / "tuning" / "history.parquet")
-    assert len(hist) == 3 and hist["finite"].all() and np.isfinite(hist["grad_norm"]).all()
-    held = pd.read_parquet(out / "tuning" / "heldout_loss.parquet")
-    assert set(held["gains"]) == {"table4", "tuned"} and np.isfinite(held["loss"]).all()
-    assert held["in_training"].all()  # the experiment flies the training point itself, and it is flagged
+    assert len(hist) == 2 * 3 and hist["finite"].all() and np.isfinite(hist["grad_norm"]).all()
+    assert set(hist["swing_weight"]) == {1.0, 10.0} and (hist["n_bad"] == 0).all()
+    assert (out / "tuning" / "front" / "w0.toml").exists() and (out / "tuning" / "front" / "w1.toml").exists()
+    assert len(pd.read_parquet(out / "tuning" / "validation.parquet")["candidate"].unique()) == 3
+    held = pd.read_parquet(out / "tuning" / "heldout_front.parquet")
+    assert {"pd", "table4", "table4_k0", "w0", "w1"} <= set(held["candidate"])
+    assert np.isfinite(held["rms_error_m"]).all()
     report = (out / "TUNING.md").read_text()
-    assert "Time per optimizer step" in report and "Held-out" in report
+    assert "Time per optimizer step" in report and "The front" in report and "Held-out" in report
+    assert (out / "tuning" / "pareto.png").exists()
     gains, mode = io.read_gains(out / "tuning" / "gains.toml")
     from mjx_quadarm.tuning import violations
     from mjx_quadarm.params import nominal_vehicle

@@ -52,13 +52,11 @@ def test_map_is_differentiable():
 
 
 @pytest.mark.slow  # reverse mode through the float64 loop: about 5 min on 2 cores (CI's budget)
-def test_window_loss_gradient_matches_central_differences_and_adam_lowers_it(x64):
+def test_window_loss_gradient_matches_central_differences(x64):
     """Float64, rigid plant, one window of 60 steps of the figure-8 take-off (mcg/coop).
 
     One window: with several, the gradient is the truncated one by design (the state's gradient
     is stopped between windows) and differs from the central differences of the full loss."""
-    import optax
-
     from mjx_quadarm import trajectories as TR
     from mjx_quadarm.params import nominal_params
     from mjx_quadarm.plant import Plant
@@ -85,8 +83,3 @@ def test_window_loss_gradient_matches_central_differences_and_adam_lowers_it(x64
         fd = float(plus - minus) / (2 * h)
         ad = float(sum(jnp.vdot(a, b) for a, b in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(d))))
         assert abs(ad - fd) <= 1e-3 * abs(fd), (ad, fd)
-    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(0.05))
-    _, best, history = T.optimize(vg, raw0, opt, n_steps=4)
-    assert all(h["finite"] for h in history)
-    assert len(history) == 5 and history[-1]["loss"] < history[0]["loss"]
-    assert min(h["loss"] for h in history) == pytest.approx(float(vg(best)[0][0]))

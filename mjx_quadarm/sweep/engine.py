@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -126,11 +125,7 @@ def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, c
     t0 = time.perf_counter()
     inputs = P.row_inputs(rows, spec.tuned_gains, spec.sysid_models)
     mc = P.monte_carlo(spec)
-    parts = []
-    for lo in range(0, len(rows), comp.batch):
-        hi = min(lo + comp.batch, len(rows))
-        parts.append(P.take(P.run_batch(comp, mc, P.pad(P.take(inputs, lo, hi), comp.batch)), 0, hi - lo))
-    mc, true_v, draw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
+    mc, true_v, draw = P.run_all(comp, mc, inputs)
     metrics_rows = P.finalize_rows(rows, mc, true_v, draw, spec)
     wall = time.perf_counter() - t0
     df = pd.concat([rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True),

@@ -33,6 +33,7 @@ from ..controllers import LAWS, gains_by_law, law_of, mode_index
 from ..errors import SpecError
 from ..io import true_param_columns
 from ..loop import Carry, Extras, Loop, Row
+from ..numerics import precise
 from ..params import PlantParams, nominal_params, scale_vehicle
 from ..plant import Plant
 from ..rollout import index_tree
@@ -238,7 +239,8 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
                 lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated if 0 in x.shape else sharding),
                 prog.carry_shape(mc, args))
             k0 = jax.ShapeDtypeStruct((), np.int32)
-            fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
+            with precise():
+                fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
             hit = _COMPILED[key] = (fn, prog)
         fn, prog = hit
         ma = fn.memory_analysis()  # per device for a sharded program
@@ -268,6 +270,17 @@ def run_batch(comp: Compiled, mc, inputs) -> tuple:
         carry = out.carry
     out = jax.device_get(out)
     return out.carry.metrics, out.true, out.gust_draw
+
+
+def run_all(comp: Compiled, mc, inputs) -> tuple:
+    """``run_batch`` over ``RowInputs`` of any length, batch by batch (the last one padded):
+    ``(MetricsCarry, true, gust draw)`` of every row, concatenated."""
+    n = len(inputs.seed)
+    parts = []
+    for lo in range(0, n, comp.batch):
+        hi = min(lo + comp.batch, n)
+        parts.append(take(run_batch(comp, mc, pad(take(inputs, lo, hi), comp.batch)), 0, hi - lo))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
 
 
 def finalize_rows(rows, mc, true_v, draw, spec):

@@ -82,9 +82,12 @@ class TuneSpec:
     differentiable) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
     sensor noise, no gust; keys from ``base_seed``, distinct from the sweep's). Each rollout flies
     the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
-    [s] to ``horizon_s``, with the state carried and its gradient stopped between windows.
+    [s] to ``horizon_s``. ``gradient``: ``reverse`` runs all windows of all vehicles side by side
+    from the states of a forward reference rollout, re-anchored every ``reanchor_every`` steps
+    (``parallel_time``); ``forward`` differentiates the whole span exactly (``jax.jacfwd``).
     ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
     ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
+    ``front``: swing weights, one tuning each (``weightings``), the best on validation kept.
     """
 
     mode: SwingMode
@@ -100,6 +103,16 @@ class TuneSpec:
     init_k_coup: float
     weights: tuple[float, float, float, float]  # tuning.LossWeights: tracking, swing, effort, domain
     train: tuple[TrainSet, ...]
+    gradient: str = "reverse"  # reverse: parallel-time truncated windows; forward: jacfwd over the whole span
+    reanchor_every: int = 5  # optimizer steps between forward reference rollouts (reverse mode)
+    front: tuple[float, ...] = ()  # swing weights of a Pareto front (the other weights as ``weights``)
+
+    @property
+    def weightings(self) -> tuple[tuple[float, float, float, float], ...]:
+        """The loss weightings tuned: ``weights``, or one per ``front`` swing weight."""
+        if not self.front:
+            return (tuple(self.weights),)
+        return tuple((self.weights[0], w, self.weights[2], self.weights[3]) for w in self.front)
 
     @property
     def n_windows(self) -> int:
@@ -110,7 +123,8 @@ class TuneSpec:
                 "learning_rate": self.learning_rate, "clip_norm": self.clip_norm, "start_s": self.start_s,
                 "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
                 "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
-                "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train]}
+                "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train],
+                "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front)}
 
 
 @dataclass(frozen=True)
@@ -371,7 +385,9 @@ def _points(x, path):
 
 
 TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
-                 "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9}
+                 "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
+                 "gradient": "reverse", "reanchor_every": 5, "front": []}
+GRADIENTS = ("reverse", "forward")
 
 
 def _tune(t, sweep_base_seed: int) -> TuneSpec:
@@ -429,8 +445,15 @@ def _tune(t, sweep_base_seed: int) -> TuneSpec:
         if "points" not in tr:
             raise SpecError(f"{path}.points: missing")
         sets.append(TrainSet(scen, _points(tr["points"], f"{path}.points")))
+    if g["gradient"] not in GRADIENTS:
+        raise SpecError(f"tune.gradient: unknown {g['gradient']!r}; choose from {', '.join(GRADIENTS)}")
+    every = _int(g["reanchor_every"], "tune.reanchor_every", 1)
+    if not isinstance(g["front"], list):
+        raise SpecError("tune.front: must be a list of swing weights, e.g. [0.3, 1, 3, 10, 30]")
+    front = tuple(_nonneg(x, "tune.front") for x in g["front"])
     return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, _seeds(g["seeds"], "tune.seeds"),
-                    _base_seed(t.get("base_seed", (sweep_base_seed + 1) % (MAX_SEED + 1)), "tune.base_seed"), k0, weights, tuple(sets))
+                    _base_seed(t.get("base_seed", (sweep_base_seed + 1) % (MAX_SEED + 1)), "tune.base_seed"), k0,
+                    weights, tuple(sets), g["gradient"], every, front)
 
 
 def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):

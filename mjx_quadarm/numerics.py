@@ -1,0 +1,22 @@
+"""The arithmetic of every compiled program: float32 throughout, float32 matrix products in full.
+
+XLA may run float32 dots on NVIDIA GPUs (Ampere and later: A100, H100, H200) in TF32, with a
+10-bit mantissa, unless the program is traced with another ``jax_default_matmul_precision``. The
+closed loop is a chain of small products (10 x 10 mass matrices and their solves, rotations, the
+MCG law's weighted least squares), where TF32 leaves about three significant digits, so the same
+sweep or gradient would differ between a CPU and a GPU by far more than float32 rounding.
+``precise()`` is the context the package traces its programs in (the sweep program, the tuner's
+objective, single runs, the benchmark): full float32 products on every backend (on a CPU it
+changes nothing).
+"""
+
+from __future__ import annotations
+
+import jax
+
+MATMUL_PRECISION = "highest"
+
+
+def precise():
+    """``with precise(): jax.jit(f).lower(...)``: trace with float32 products in full float32."""
+    return jax.default_matmul_precision(MATMUL_PRECISION)
