@@ -120,6 +120,7 @@ def _law_over_modes(gains_list, modes, p, ref, ff, q, qd):
     return f(G, jnp.asarray([C.mode_index(m) for m in modes], jnp.int32))
 
 
+@pytest.mark.slow  # CI's budget; test_arm_channel checks k_coup = 0 == none in every mode in float32
 def test_k_coup_zero_equals_no_compensation(x64):
     p, q, qd, ref, ff = _controller_inputs()
     modes = ["none", "arm", "uav", "coop", "wls"]

@@ -64,6 +64,7 @@ def _run(tmp_path):
     return run
 
 
+@pytest.mark.slow  # CI's budget (about 28 s on 2 cores); the registry's own checks stay in CI
 def test_registered_controller_runs(registered, tmp_path):
     _run(tmp_path)
 

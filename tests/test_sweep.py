@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +135,9 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert sorted(set(rows.loc[(rows["mode"] == "coop") & (rows.controller == "mcg"), "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert not rows.duplicated([c for c in rows.columns if c != "row"]).any()
     tune = spec.load(ROOT / "sweeps" / "tune.toml")
-    assert spec.n_rows(tune) == 3 * 4 * 4 + 2 * 4 and tune.tune.normalized() == paper.tune.normalized()
+    assert spec.n_rows(tune) == 2 * 4 * 4 and not tune.tune.front
+    front = spec.load(ROOT / "sweeps" / "tune_front.toml")  # the paper's [tune] is the GPU front's, one weighting
+    assert len(front.tune.weightings) == 5 and replace(front.tune, front=()).normalized() == paper.tune.normalized()
 
 
 def test_non_utf8_spec_is_one_line_exit_2(tmp_path, capsys):

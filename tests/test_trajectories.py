@@ -68,6 +68,7 @@ def test_accel_brake_profile(speed, accel, x64):
     assert T.window("accel_brake", sp) == pytest.approx((t3, t3 + 60.0))
 
 
+@pytest.mark.slow  # CI's budget (about 20 s on 2 cores)
 def test_figure8_jerk_by_jvp_is_the_derivative_of_acceleration(x64):
     """The arc-length table has an exact custom derivative, so forward-mode jerk (used by the attitude
     feed-forward) is the true derivative of the acceleration, not the table's piecewise slope."""
