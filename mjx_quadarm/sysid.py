@@ -44,7 +44,6 @@ as in a sweep, keys ``row_keys(base_seed, seed)``), on the spec's plant, sampled
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax

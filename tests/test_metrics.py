@@ -1,7 +1,6 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mjx_quadarm import metrics as M
 from mjx_quadarm.trajectories import STEP_FROM, STEP_TO, Scenario

@@ -138,6 +138,11 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert spec.n_rows(tune) == 2 * 4 * 4 and not tune.tune.front
     front = spec.load(ROOT / "sweeps" / "tune_front.toml")  # the paper's [tune] is the GPU front's, one weighting
     assert len(front.tune.weightings) == 5 and replace(front.tune, front=()).normalized() == paper.tune.normalized()
+    tendon = spec.load(ROOT / "sweeps" / "tune_tendon_cpu.toml")  # tune.toml on the other training plant
+    assert tendon.tune.plant.value == "tendon" and replace(tendon.tune, plant=tune.tune.plant).normalized() \
+        == tune.tune.normalized()
+    assert (tendon.experiments, tendon.perturbation, tendon.base_seed) == (tune.experiments, tune.perturbation,
+                                                                            tune.base_seed)
 
 
 def test_non_utf8_spec_is_one_line_exit_2(tmp_path, capsys):
