@@ -162,12 +162,15 @@ class Windows:
         return jax.vmap(one)(*fleet)
 
     # ------------------------------------------------------------------ reverse mode, windows side by side
-    def window_loss(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry, k0):
-        """``(loss, term means)`` of one window from its anchor ``carry`` at step ``k0``."""
-        _, terms = self._steps(self.gains(raw), pp, model, scenario, sp, jax.lax.stop_gradient(carry), k0,
-                               self.window_steps, True)
+    def _loss(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry, k0, n: int):
+        """``(loss, term means)`` of ``n`` steps from ``carry`` at step ``k0`` (no gradient into ``carry``)."""
+        _, terms = self._steps(self.gains(raw), pp, model, scenario, sp, jax.lax.stop_gradient(carry), k0, n, True)
         means = jnp.mean(terms, axis=0)
         return jnp.dot(weights.astype(means.dtype), means), means
+
+    def window_loss(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry, k0):
+        """``(loss, term means)`` of one window from its anchor ``carry`` at step ``k0``."""
+        return self._loss(raw, weights, pp, model, scenario, sp, carry, k0, self.window_steps)
 
     def reverse(self, raw: TunableParams, weights, fleet: Fleet, anchors: Carry) -> Estimate:
         """All windows of all vehicles in one batch, each differentiated through itself only."""
@@ -184,19 +187,8 @@ class Windows:
     def span_loss(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry):
         """``(loss, term means)`` of one vehicle over every window's steps as one unbroken rollout
         from ``carry``, its state at ``start_steps`` (the first anchor)."""
-        gains = self.gains(raw)
-        row, extras = self._row(gains, scenario, sp), default_extras(pp.vehicle.mp.dtype)
-
-        def step(acc, k):
-            c, total = acc
-            c, view = self.loop.step(pp, model, row, extras, c, k)
-            return (c, total + loss_terms(view.q, view.u, view.ref.p, model)), None
-
-        n = self.n_total - self.start_steps
-        zero = jnp.zeros(4, pp.vehicle.mp.dtype)
-        (_, total), _ = jax.lax.scan(step, (jax.lax.stop_gradient(carry), zero), self.start_steps + jnp.arange(n))
-        means = total / n
-        return jnp.dot(weights.astype(means.dtype), means), means
+        return self._loss(raw, weights, pp, model, scenario, sp, carry, self.start_steps,
+                          self.n_total - self.start_steps)
 
     def forward(self, raw: TunableParams, weights, fleet: Fleet, anchors: Carry) -> Estimate:
         """The exact gradient of every vehicle's span loss by ``jax.jacfwd`` (one tangent per real),

@@ -153,3 +153,35 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
                             zip(jax.tree_util.tree_leaves(seq[0][1]), jax.tree_util.tree_leaves(seq[1][1]))])
     g_par = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(e.grads)])
     assert np.linalg.norm(g_par - g_seq) <= 1e-3 * np.linalg.norm(g_seq)
+
+
+@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 5 min on 2 cores)
+def test_forward_mode_equals_reverse_mode_over_one_window_spanning_the_horizon():
+    """With one window over the whole span, the truncation is gone: ``jacfwd`` over the span
+    (``Windows.forward``) and reverse mode through the window (``Windows.reverse``) are the same
+    derivative of the same loss (float32)."""
+    from mjx_quadarm import montecarlo as mc
+    from mjx_quadarm import trajectories as TR
+    from mjx_quadarm.params import nominal_params
+    from mjx_quadarm.parallel_time import Windows, make_fleet
+    from mjx_quadarm.plant import Plant
+
+    nom = nominal_params()
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+    ref, tmpl = f32(nom.vehicle), f32(T.project(C.mcg_gains(0.9), V))
+    raw0 = f32(T.from_gains(tmpl, V))
+    scen = TR.SCENARIOS.index("figure8")
+    win = Windows(Plant("rigid"), "coop", 150, 120, 1, tmpl, ref, scenario=scen)
+    sp = TR.make_params("figure8", 1.5)
+    fleet = make_fleet(nom.vehicle, nom.actuator, [0.24, 0.4], [1.15, 0.8], [scen] * 2, [1.5] * 2,
+                       [float(sp.accel)] * 2, [0, 1], 1, mc.Perturbation())
+    w = jnp.asarray([10.0, 1.0, 0.01, 100.0])
+    anchors = jax.jit(win.anchors)(raw0, fleet)
+    rev = jax.jit(win.reverse)(raw0, w, fleet, anchors)
+    fwd = jax.jit(win.forward)(raw0, w, fleet, anchors)
+    assert int(rev.n_bad) == int(fwd.n_bad) == 0
+    assert float(fwd.loss) == pytest.approx(float(rev.loss), rel=1e-5)
+    np.testing.assert_allclose(np.asarray(fwd.terms), np.asarray(rev.terms), rtol=1e-5)
+    g_rev = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(rev.grads)])
+    g_fwd = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(fwd.grads)])
+    assert np.linalg.norm(g_fwd) > 0 and np.linalg.norm(g_fwd - g_rev) <= 1e-3 * np.linalg.norm(g_rev)

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli
+from mjx_quadarm import cli, tuner
 from mjx_quadarm.sweep import engine, spec, store
 from mjx_quadarm import controllers as C
 
@@ -138,6 +138,8 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert spec.n_rows(tune) == 2 * 4 * 4 and not tune.tune.front
     front = spec.load(ROOT / "sweeps" / "tune_front.toml")  # the paper's [tune] is the GPU front's, one weighting
     assert len(front.tune.weightings) == 5 and replace(front.tune, front=()).normalized() == paper.tune.normalized()
+    tp = spec.load(ROOT / "sweeps" / "tune_paper.toml")  # its tuning is the paper sweep's (out/.../tuning reusable)
+    assert tuner.tune_hash(tp) == tuner.tune_hash(paper) and tp.experiments == front.experiments
     tendon = spec.load(ROOT / "sweeps" / "tune_tendon_cpu.toml")  # tune.toml on the other training plant
     assert tendon.tune.plant.value == "tendon" and replace(tendon.tune, plant=tune.tune.plant).normalized() \
         == tune.tune.normalized()
