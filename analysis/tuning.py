@@ -154,6 +154,14 @@ def plot_front(held: pd.DataFrame, chosen: str, path: Path, title: str):
     plt.close(fig)
 
 
+REPORT_FILES = (  # listed in TUNING.md where present (a front adds its weightings, validation and held-out rows)
+    ("tuning/gains.toml", "the chosen gains: `quadarm run --controller tuned --gains ...`, `sweep.gains = ...`"),
+    ("tuning/initial.toml", "the start"), ("tuning/front/", "each weighting's gains and history"),
+    ("tuning/history.parquet", "every step"), ("tuning/validation.parquet", "the front on validation pairs"),
+    ("tuning/heldout_front.parquet", "the front on held-out pairs"), ("tuning/heldout_metrics.csv", None),
+    ("tuning/tune.json", "timings, guards, provenance"), ("rows/", "the held-out sweep's rows"))
+
+
 def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None, rows: pd.DataFrame) -> Path:
     """Write ``out/TUNING.md`` (``out/tuning/heldout_metrics.csv``, and with a front ``pareto.png``)."""
     out = Path(out)
@@ -236,10 +244,8 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None
                       f"{summ['new_left_domain']}."]
         (out / "tuning").mkdir(parents=True, exist_ok=True)
         metrics.to_csv(out / "tuning" / "heldout_metrics.csv", index=False)
-    lines += ["", "Files: `tuning/gains.toml` (the chosen gains: `quadarm run --controller tuned --gains ...`, "
-                  "`sweep.gains = ...`), `tuning/initial.toml`, `tuning/front/` (each weighting's gains), "
-                  "`tuning/history.parquet`, `tuning/validation.parquet`, `tuning/heldout_front.parquet`, "
-                  "`tuning/tune.json`, the sweep rows under `rows/`.", ""]
+    lines += ["", "Files: " + ", ".join(f"`{name}`" + (f" ({what})" if what else "") for name, what in REPORT_FILES
+                                   if (out / name).exists()) + ".", ""]
     path = out / "TUNING.md"
     path.write_text("\n".join(lines))
     return path

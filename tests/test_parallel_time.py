@@ -120,7 +120,7 @@ def test_tune_spec_gradient_reanchoring_and_front():
             S.parse(TUNE.format(extra=extra))
 
 
-@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 6 min on 2 cores)
+@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 15 min on 2 cores)
 def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     """At the anchoring gains, all windows side by side give the sequential truncated loss and
     gradient (``tuning.make_window_loss``) of each vehicle, averaged (float32)."""
@@ -155,7 +155,7 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     assert np.linalg.norm(g_par - g_seq) <= 1e-3 * np.linalg.norm(g_seq)
 
 
-@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 5 min on 2 cores)
+@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 12 min on 2 cores)
 def test_forward_mode_equals_reverse_mode_over_one_window_spanning_the_horizon():
     """With one window over the whole span, the truncation is gone: ``jacfwd`` over the span
     (``Windows.forward``) and reverse mode through the window (``Windows.reverse``) are the same
