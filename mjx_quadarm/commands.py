@@ -35,7 +35,9 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     with lock(out) as out:  # the folder is this process's from the tuning to the last chunk
         if spec.has_tuned and spec.tuned_gains is None and spec.tune is not None:
             check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
-            if _missing_chunks(spec, out):
+            # a finished tuning is always loaded (cheap): a chunk file that exists but is bad is rerun
+            # by the engine, and needs the gains too
+            if _missing_chunks(spec, out) or (out / tuner.TUNING_DIR / "tune.json").exists():
                 spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
         return engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
                             process_count=process_count)

@@ -186,3 +186,27 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
     assert row["controller"] == "tuned" and row["k_coup"] == pytest.approx(gains.k_coup)
     rows = store.load_rows(out)
     assert row["rms_error_m"] == pytest.approx(rows.query("controller == 'tuned'")["rms_error_m"].iloc[0], rel=0.2)
+
+
+def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_path, monkeypatch):
+    """A chunk file can exist and still be bad (the engine reruns it): the sweep then needs the tuned
+    gains, so a finished tuning under out/tuning is loaded whenever it is there; with neither a
+    missing chunk nor a tuning, nothing is tuned."""
+    from mjx_quadarm import commands, tuner
+    from mjx_quadarm.sweep.plan import plan_chunks
+
+    s = spec.load(_write(tmp_path, SPEC + TUNE))
+    out = tmp_path / "out"
+    store.check_out_for(s, out)  # the manifest, as a first sweep writes it
+    (out / "rows").mkdir(parents=True)
+    for c in plan_chunks(spec.expand(s), s.chunk_size):
+        store.chunk_path(out, c.index).write_bytes(b"")  # present, not valid
+    tuned, swept = [], []
+    monkeypatch.setattr(tuner, "tune", lambda sp, o, progress: tuned.append(o) or type("R", (), {"gains": "G"}))
+    monkeypatch.setattr(engine, "sweep", lambda sp, o, **kw: swept.append(sp.tuned_gains))
+    commands.sweep(s, out, progress=False)
+    assert tuned == [] and swept == [None]
+    (out / tuner.TUNING_DIR).mkdir()
+    (out / tuner.TUNING_DIR / "tune.json").write_text("{}")
+    commands.sweep(s, out, progress=False)
+    assert len(tuned) == 1 and swept[-1] == "G"
