@@ -128,7 +128,7 @@ class Windows:
         return Row(self.law, self.mode, False, scenario, sp, {"mcg": gains}, jnp.int32(self.n_total))
 
     def _steps(self, gains, pp, model, scenario, sp, carry, k0, n, with_terms: bool):
-        """``n`` loop steps from ``carry`` at step ``k0``: the carry and (optionally) the term sums."""
+        """``n`` loop steps from ``carry`` at step ``k0``: the carry and (optionally) each step's loss terms, (n, 4)."""
         row, extras = self._row(gains, scenario, sp), default_extras(carry.plant.omega_rotor.dtype)
 
         def step(c, k):
