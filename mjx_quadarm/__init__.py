@@ -18,14 +18,35 @@ if "xla_cpu_multi_thread_eigen" not in _flags:
 __version__ = "0.1.0"
 
 
+# The Python API: the subcommands as functions, imported on first use so that ``import mjx_quadarm``
+# stays light (no JAX, MuJoCo or pandas until one is called). ``import mjx_quadarm as mq``:
+#   res = mq.sweep("sweeps/quick.toml", "out/quick")   # commands.sweep -> engine.SweepResult
+#   df = mq.load_rows("out/quick")                     # sweep.store.load_rows -> DataFrame
+#   tables = mq.tables("out/quick")                    # commands.tables -> [analysis.tables.Table]
+_API = {
+    "sweep": ("sweep", None),  # modules callable as their function (_callable.py): Python sets a
+    "sysid": ("sysid", None),  # submodule as the package's attribute on import, so the module is
+    "bench": ("bench", None),  # the API's name
+    "tune": ("commands", "tune"),
+    "tables": ("commands", "tables"),
+    "load_rows": ("sweep.store", "load_rows"),
+    "run": ("single", "run"),
+    "validate": ("validation", "validate"),
+}
+__all__ = sorted(_API) + ["__version__"]
+
+
 def __getattr__(name):
-    # Python API of the CLI subcommands, imported lazily to keep ``import mjx_quadarm`` light.
-    if name == "validate":
-        from .validation import validate
+    if name in _API:
+        from importlib import import_module
 
-        return validate
-    if name == "run":
-        from .single import run
+        module, attr = _API[name]
+        value = import_module(f".{module}", __name__)
+        value = value if attr is None else getattr(value, attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-        return run
-    raise AttributeError(name)
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))

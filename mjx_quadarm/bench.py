@@ -19,10 +19,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
 import numpy as np
+
+from ._callable import make_callable
 
 GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
 CPU_BATCHES = (16, 64, 128)  # mcg batches of 256 deadlock XLA's CPU runtime here
@@ -121,6 +124,63 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
         compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
     t_compile = time.perf_counter() - t0
     return batch * n_steps / _time(compiled, args, repeats), t_compile
+
+
+# ---------------------------------------------------------------------------------------------- cost proxies
+PROXY_COLUMNS = ("flops_per_vstep", "bytes_per_vstep", "n_fusions", "n_custom_calls", "n_while", "carry_bytes_per_vehicle")
+
+
+def hlo_counts(hlo_text: str) -> dict:
+    """Fusions, custom calls and while loops among the instructions of an optimized HLO module."""
+    ops = re.findall(r"=\s*[^=]*?\s(fusion|custom-call|while)\(", hlo_text)
+    return {"n_fusions": ops.count("fusion"), "n_custom_calls": ops.count("custom-call"), "n_while": ops.count("while")}
+
+
+def _cost(compiled) -> dict:
+    c = compiled.cost_analysis()
+    c = c[0] if isinstance(c, (list, tuple)) else c
+    return {"flops": float(c.get("flops", np.nan)), "bytes": float(c.get("bytes accessed", np.nan))}
+
+
+def _proxies(compiled, batch: int, carry_bytes: float) -> dict:
+    cost = _cost(compiled)
+    return {"flops_per_vstep": cost["flops"] / batch, "bytes_per_vstep": cost["bytes"] / batch,
+            **hlo_counts(compiled.as_text()), "carry_bytes_per_vehicle": carry_bytes / batch}
+
+
+def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int) -> dict:
+    """Proxies that move with GPU time, of one compiled vmapped step (no scan), per vehicle-step:
+    ``{"closed_loop": {...}, "physics_mjx": {...}}`` with XLA's flops and bytes accessed
+    (``compiled.cost_analysis()``), the fusions, custom calls and while loops of the optimized HLO,
+    and the carry's bytes per vehicle. The closed-loop step is ``Loop.step`` of the sweep's program
+    (every row as data) on each row's vehicle; the physics step is ``Plant.step_wrench``."""
+    import jax
+    import jax.numpy as jnp
+
+    from .numerics import precise
+    from .sweep.program import Program, monte_carlo
+
+    spec = _bench_spec(plant_name)
+    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1)
+    mc = monte_carlo(spec)
+    inp = jax.device_put(_inputs(batch, controller, 1000, mode))
+    carry = jax.jit(jax.vmap(prog._init_one, in_axes=(None, 0)))(mc, inp)
+    pp, model, extras, _ = jax.jit(jax.vmap(prog.vehicle, in_axes=(None, 0)))(mc, inp)
+
+    def closed(pp, model, row, extras, carry, k):
+        return prog.loop.step(pp, model, row, extras, carry, k)[0]
+
+    def physics(pp, state):
+        ctrl = jnp.concatenate([state.omega_rotor, jnp.zeros(2, state.omega_rotor.dtype)])
+        return plant.step_wrench(pp, state, ctrl)
+
+    nbytes = lambda t: float(sum(x.nbytes for x in jax.tree_util.tree_leaves(t)))  # noqa: E731
+    with precise():
+        c_closed = jax.jit(jax.vmap(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
+            pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
+        c_phys = jax.jit(jax.vmap(physics)).lower(pp, carry.plant).compile()
+    return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
+            "physics_mjx": _proxies(c_phys, batch, nbytes(carry.plant.data))}
 
 
 # ---------------------------------------------------------------------------------------------- CPU baseline
@@ -226,8 +286,13 @@ def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n
 # ---------------------------------------------------------------------------------------------- the bench
 def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mode: str = "coop",
           n_steps: int | None = None, repeats: int = 2, cpu_baseline: bool = True, cpu_batches=None,
-          cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print):
-    """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot."""
+          cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print,
+          proxies_only: bool = False):
+    """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot.
+
+    Every closed-loop and physics row carries the cost proxies of its step (``step_proxies``:
+    flops and bytes per vehicle-step, fusions, custom calls, while loops, carry bytes);
+    ``proxies_only`` records them without timing (rates NaN, no CPU baseline)."""
     import jax
     import mujoco
     import pandas as pd
@@ -248,20 +313,32 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
     for plant_name in plants:
         plant = Plant(plant_name)
         for b in batches:
+            try:
+                prox = step_proxies(plant, plant_name, controller, mode, b)
+            except Exception as e:  # out of memory at the largest batches: record and go on
+                progress(f"{plant_name:6s} proxies      batch {b:>7d}: failed ({type(e).__name__})")
+                prox = {}
             for kind, fn in (("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps,
                                                                       repeats)),
                              ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))):
-                try:
-                    rate, t_compile = fn()
-                except Exception as e:  # out of memory at the largest batches: record and go on
-                    progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
-                    records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
-                                    "steps_per_s": np.nan, "compile_s": np.nan, "workers": 0, "error": str(e)[:200]})
-                    continue
-                progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s (compile {t_compile:.1f} s)")
+                p = prox.get(kind, dict.fromkeys(PROXY_COLUMNS, np.nan))
+                if p:
+                    progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {p['flops_per_vstep']:.3g} flops, "
+                             f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
+                             f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "
+                             f"carry {p['carry_bytes_per_vehicle']:.0f} bytes")
+                rate, t_compile, error = np.nan, np.nan, ""
+                if not proxies_only:
+                    try:
+                        rate, t_compile = fn()
+                        progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s "
+                                 f"(compile {t_compile:.1f} s)")
+                    except Exception as e:  # out of memory at the largest batches: record and go on
+                        progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
+                        error = str(e)[:200]
                 records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
-                                "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": ""})
-        if cpu_baseline:
+                                "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": error, **p})
+        if cpu_baseline and not proxies_only:
             for b in cpu_batches:
                 rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
                 progress(f"{plant_name:6s} {'cpu_mujoco_c':12s} batch {b:>7d}: {rate:.3g} steps/s ({nw} workers)")
@@ -272,8 +349,9 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tag = "gpu" if on_gpu else "cpu"
-    df.to_parquet(out / f"bench-{tag}.parquet", index=False)
-    plot_bench(df, out / f"bench-{tag}.png")
+    df.to_parquet(out / f"bench-{tag}{'-proxies' if proxies_only else ''}.parquet", index=False)
+    if not proxies_only:
+        plot_bench(df, out / f"bench-{tag}.png")
     return df
 
 
@@ -284,6 +362,8 @@ def ratios(df):
     piv = df.pivot_table(index=["plant", "batch"], columns="kind", values="steps_per_s")
     rows = []
     for (plant, b), r in piv.iterrows():
+        if np.isnan(r.get("closed_loop", np.nan)) and np.isnan(r.get("physics_mjx", np.nan)):
+            continue  # a batch of the CPU baseline alone
         rows.append({"plant": plant, "batch": b, "closed_loop": r.get("closed_loop", np.nan),
                      "physics_mjx": r.get("physics_mjx", np.nan),
                      "closed/physics": r.get("closed_loop", np.nan) / r.get("physics_mjx", np.nan)})
@@ -292,6 +372,26 @@ def ratios(df):
     if "cpu_mujoco_c" in best and "closed_loop" in best:
         best["mjx/cpu"] = best["closed_loop"] / best["cpu_mujoco_c"]
     return per_batch, best.reset_index()
+
+
+def proxy_table(df):
+    """Per (plant, batch): the proxies of the closed-loop and physics steps and the controller side
+    (closed minus physics) side by side."""
+    import pandas as pd
+
+    rows = []
+    for (plant, b), g in df[df["kind"].isin(["closed_loop", "physics_mjx"])].groupby(["plant", "batch"]):
+        k = g.set_index("kind")
+        if not {"closed_loop", "physics_mjx"} <= set(k.index) or "flops_per_vstep" not in k:
+            continue
+        c, p = k.loc["closed_loop"], k.loc["physics_mjx"]
+        rows.append({"plant": plant, "batch": b, "flops closed": c["flops_per_vstep"], "flops physics": p["flops_per_vstep"],
+                     "bytes closed": c["bytes_per_vstep"], "bytes physics": p["bytes_per_vstep"],
+                     "bytes controller": c["bytes_per_vstep"] - p["bytes_per_vstep"],
+                     "fusions closed": c["n_fusions"], "fusions physics": p["n_fusions"],
+                     "custom calls closed": c["n_custom_calls"], "while closed": c["n_while"],
+                     "while physics": p["n_while"], "carry bytes": c["carry_bytes_per_vehicle"]})
+    return pd.DataFrame(rows)
 
 
 def plot_bench(df, path):
@@ -317,3 +417,6 @@ def plot_bench(df, path):
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+make_callable(__name__, "mjx_quadarm.bench:bench")  # the Python API's mq.bench(...) (mjx_quadarm/_callable.py)

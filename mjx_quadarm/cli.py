@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from analysis.summary import format_table, summary
+from .analysis.summary import format_table, summary
 
 from . import interrupt
 from .outdir import check_writable
@@ -102,7 +102,7 @@ def _cmd_sweep(args) -> int:
     if not rows.empty:
         import json
 
-        from analysis.tables import build_tables
+        from .analysis.tables import build_tables
 
         manifest = json.loads((Path(args.out) / MANIFEST).read_text())
         for t in build_tables(rows, manifest):
@@ -130,7 +130,7 @@ def _cmd_tune(args) -> int:
           f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (weighting w{info.get('chosen', 0)}, step "
           f"{info['best_step']} of {info['tune']['steps']}), {info['seconds_per_step_median']:.2f} s per optimizer "
           f"step on {info['device']}")
-    from analysis.tuning import front_table, heldout_metrics
+    from .analysis.tuning import front_table, heldout_metrics
 
     if held is not None:
         print(format_table(front_table(result, held)))
@@ -150,7 +150,7 @@ def _cmd_sysid(args) -> int:
                                                    progress=lambda m: print(m, file=sys.stderr, flush=True))
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
-    from analysis.sysid import base_table, correlation_table
+    from .analysis.sysid import base_table, correlation_table
 
     print(format_table(base_table(base)))
     print()
@@ -161,7 +161,7 @@ def _cmd_sysid(args) -> int:
 
 
 def _load_dir(path):
-    import analysis
+    from . import analysis
 
     try:
         return analysis.load(path)
@@ -170,7 +170,7 @@ def _load_dir(path):
 
 
 def _cmd_tables(args) -> int:
-    from analysis.tables import build_tables, write_tables
+    from .analysis.tables import build_tables, write_tables
 
     rows, manifest = _load_dir(args.dir)
     tables = build_tables(rows, manifest)
@@ -184,7 +184,7 @@ def _cmd_tables(args) -> int:
 
 
 def _cmd_heatmaps(args) -> int:
-    from analysis import plots
+    from .analysis import plots
 
     rows, _ = _load_dir(args.dir)
     paths = plots.heatmaps(rows, args.out) + plots.distributions(rows, args.out)
@@ -194,7 +194,7 @@ def _cmd_heatmaps(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from analysis.report import write_report
+    from .analysis.report import write_report
 
     _load_dir(args.dir)
     print(f"wrote {write_report(args.dir)}")
@@ -234,9 +234,11 @@ def _cmd_bench(args) -> int:
             raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
     enable_compile_cache()
     df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
-                     cpu_batches, args.cpu_steps, args.workers, args.out)
+                     cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only)
     per_batch, best = bench.ratios(df)
     print(format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
+    print()
+    print(format_table(bench.proxy_table(df)))
     print()
     print(format_table(per_batch))
     print()
@@ -329,6 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu-steps", type=int, default=100, help="steps of the MuJoCo-C baseline")
     p.add_argument("--workers", type=int, default=None, help="baseline worker processes (default: one per core)")
     p.add_argument("--no-cpu-baseline", action="store_true", help="skip the MuJoCo-C baseline")
+    p.add_argument("--proxies-only", action="store_true",
+                   help="record the cost proxies of each step (flops, bytes, fusions per vehicle-step) without timing")
     p.add_argument("--out", default="results/bench", help="output folder (default results/bench)")
     p.set_defaults(func=_cmd_bench)
     return parser

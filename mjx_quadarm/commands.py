@@ -2,8 +2,8 @@
 
 ``sweep`` is tune (when the spec has a ``[tune]`` section and tuned rows) -> sweep; ``tune`` is
 tune -> held-out sweep -> ``TUNING.md``; ``sysid`` is identify -> ``SYSID.md``. The other
-subcommands are one call each (``validation.validate``, ``single.run``, ``analysis.tables``,
-``analysis.plots``, ``analysis.report.write_report``, ``bench.bench``).
+subcommands are one call each (``validation.validate``, ``single.run``, ``tables`` here on
+``analysis.tables``, ``analysis.plots``, ``analysis.report.write_report``, ``bench.bench``).
 """
 
 from __future__ import annotations
@@ -11,15 +11,17 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from analysis.sysid import write_sysid_report
-from analysis.tuning import write_tuning_report
+from . import analysis
+from .analysis.sysid import write_sysid_report
+from .analysis.tables import build_tables, write_tables
+from .analysis.tuning import write_tuning_report
 
 from . import sysid as sysid_mod
 from . import tuner
 from .sweep import engine
 from .sweep.spec import SweepSpec, expand, load
 from .sweep.plan import plan_chunks
-from .sweep.store import check_out_for, chunk_path, lock
+from .sweep.store import check_out_for, finished_chunks, lock, spec_hash
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -44,8 +46,10 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
 
 
 def _missing_chunks(spec: SweepSpec, out) -> bool:
-    rows = expand(spec)
-    return any(not chunk_path(Path(out), c.index).exists() for c in plan_chunks(rows, spec.chunk_size))
+    """Whether some chunk of the plan has no file that passes the store's check (a bad file is moved
+    aside by the check, as the engine would)."""
+    chunks = plan_chunks(expand(spec), spec.chunk_size)
+    return len(finished_chunks(Path(out), chunks, spec_hash(spec))) < len(chunks)
 
 
 def tune(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, devices: int | None = None):
@@ -71,3 +75,14 @@ def sysid(spec, out: str | Path, progress=print):
     params, summary, per_dof, base, meta = sysid_mod.run_sysid(spec, out, progress)
     write_sysid_report(Path(out), spec, params, summary, per_dof, meta, base)
     return params, summary, per_dof, base
+
+
+def tables(out: str | Path, write_to: str | Path | None = None):
+    """``quadarm tables``: the paper's Tables 5-9 rebuilt from the sweep folder ``out`` (those whose
+    experiment ``tableN`` it holds), as ``analysis.tables.Table`` objects (``.markdown()``, ``.long``);
+    written as Markdown and CSV under ``write_to`` when given. ``ValueError`` if ``out`` holds no rows."""
+    rows, manifest = analysis.load(out)
+    built = build_tables(rows, manifest)
+    if write_to is not None:
+        write_tables(built, write_to)
+    return built

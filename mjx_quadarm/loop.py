@@ -247,7 +247,8 @@ class Loop:
         if estimating:
             e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
         freeze = mc.diverged | ~active
-        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b), state, new_state)
+        # (astype: under float64 MJX returns some integer fields as int64; the carry keeps its dtypes)
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b).astype(a.dtype), state, new_state)
         view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)
         return Carry(new_state, e, mc), view
 

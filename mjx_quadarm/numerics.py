@@ -13,8 +13,15 @@ changes nothing).
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 MATMUL_PRECISION = "highest"
+
+
+def float_dtype():
+    """The programs' float dtype: float32, or float64 inside ``jax.enable_x64`` (the float64 reference
+    runs of the tests and the spread measurements; never enabled at import)."""
+    return jnp.zeros(()).dtype
 
 
 def precise():

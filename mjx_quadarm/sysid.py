@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import dynamics as dyn
+from ._callable import make_callable
 from .params import VehicleParams, from_vector, scale_vehicle, to_vector  # noqa: F401 (re-exported)
 
 PARAMS = ("m0", "m1", "m2", "mp") + tuple(f"I{b}_{a}{a}" for b in range(3) for a in "xyz")
@@ -519,3 +520,6 @@ def load_models(folder) -> IdentifiedModels:
         return IdentifiedModels(factors, int(s["base_seed"]), tuple(s["perturbation"].values()), str(folder))
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"sysid: {folder}/sysid.json lacks the spec's base seed or perturbation ({e})") from None
+
+
+make_callable(__name__, "mjx_quadarm.commands:sysid")  # the Python API's mq.sysid(...) (mjx_quadarm/_callable.py)

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis import plots, report
-from analysis.tables import build_tables, cell, load_paper, t975
+from mjx_quadarm.analysis import plots, report
+from mjx_quadarm.analysis.tables import build_tables, cell, load_paper, t975
 from mjx_quadarm import cli
 
 METRICS = ["rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg", "settling_time_s",
@@ -158,7 +158,7 @@ def test_tables_on_a_folder_without_rows_exits_2(tmp_path, capsys):
 
 def test_tuned_rows_get_their_own_table_rows_and_paired_held_out_metrics():
     """`tuned` rows (their own k_coup, 0.83) appear in Tables 7 and 8 and are paired with mcg at k_coup 1."""
-    from analysis.tuning import heldout_metrics
+    from mjx_quadarm.analysis.tuning import heldout_metrics
 
     rows = []
     rows += _rows("table7", "figure8", "pd", "none", 0.0, 0.24, 1.15, 1.5, {"max_swing_deg": 40.0})

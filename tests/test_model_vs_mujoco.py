@@ -11,6 +11,8 @@ from mjx_quadarm.measurement import measure
 from mjx_quadarm.params import nominal_params
 from mjx_quadarm.plant import Plant
 
+pytestmark = pytest.mark.numbers  # .ci/run reruns these under --xla_cpu_max_isa=SSE4_2
+
 
 def test_mass_matrix_and_gravity_match_mujoco():
     mass, grav = V.check_mass_and_gravity(n=20)

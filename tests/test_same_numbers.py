@@ -14,15 +14,43 @@ Columns the old engine did not have (inputs and metrics added since) hold this c
 old rows. Today's engine computes all 13 rows in one program. Rows are matched on (experiment, controller,
 mode, estimator).
 
-Tolerance. 1e-5 relative cannot hold in float32 even between the old engine and itself: given
-the same rows in batches of two instead of one, it moved the brake row's ``max_swing_deg`` by
-2.4e-5 relative, its ``rms_error_m`` by 1.7e-5, its ``max_roll_deg`` by 1.8e-5 deg (2.1e-4
-relative of 0.083 deg) and its ``tendon_stretch_max`` by 5.4e-7 m (3.9 % of 1.4e-5 m; a
-difference of two lengths near l_p). So rows in the working domain are compared to 5e-5
-relative, with an absolute floor per unit for metrics near zero or made of differences; the
-measured differences of the one-program engine are 1e-6 to 2e-5 relative (docs/architecture.md).
-Rows that left the working domain amplify rounding further and are compared to 1e-2 relative and
-a 2e-5 m stretch floor.
+Tolerance, measured rather than guessed. float32 rows differ between code generations of XLA's CPU
+backend (LLVM target features, FMA contraction, vector widths) and between CPU models, and a 10-s
+closed loop with saturations, gates and a tendon limit amplifies last-bit differences. The rows of
+this spec, on one 2-core AMD EPYC (AVX2, FMA, no AVX-512), jax 0.10.2, largest relative difference
+over the 13 rows (all inside the working domain) per column:
+
+=====================  ======================  =========================  ==============================
+column                 default vs SSE4_2 [*]_  Intel-stored vs this AMD   float64 vs float64 with SSE4_2
+=====================  ======================  =========================  ==============================
+max_tau_a2_nm          8.2e-5                  8.5e-5                     4.3e-5
+max_alpha2_rad         5.8e-5                  6.3e-5                     3.3e-5
+max_tau_a1_nm          4.6e-5                  6.4e-5                     3.1e-5
+max_yaw_deg            4.3e-5                  5.9e-5                     8.0e-6
+mp_hat_final           2.7e-5                  9.7e-5                     8e-16
+max_roll_deg           1.6e-5                  8.6e-5                     1.1e-5
+rms_error_m            1.5e-5                  1.3e-5                     1.1e-5
+max_swing_deg          1.8e-5                  1.5e-5                     1.9e-5
+tendon_stretch_max     9e-7 m absolute         9e-7 m absolute            0
+=====================  ======================  =========================  ==============================
+
+.. [*] ``XLA_FLAGS=--xla_cpu_max_isa=SSE4_2``; ``--xla_cpu_max_isa=AVX2`` equals the default here
+   bit for bit. Every other result column agrees to better than 3e-5 in every pair.
+
+float64 does not help: under two code generations it differs by as much as float32 does (the
+loop's switches amplify a last-bit difference of either precision), and its Monte-Carlo draws are
+not float32's, so it cannot be compared with rows that were stored in float32. The stored rows
+cannot be recomputed (they come from engines that no longer exist), so the test compares float32
+with them at ``RTOL`` = 2.5e-4 relative, 2.9x the largest spread measured (8.5e-5), with an absolute
+floor per unit for metrics near zero or made of differences (``FLOOR``). The margin is bounded from
+above by what the test must still see: a change of 1e-3 (relative) in one tuned gain moves the tuned
+row's metrics by at most 1.1e-4 (kp_pos[0]: rms_error_m), 5.1e-4 (kd_pos[0]: entry_max_error_m),
+6.7e-4 (kp_att[0]: max_yaw_deg), 1.3e-4 (swing_damping[0]: max_yaw_deg), 6.0e-4 (k_coup:
+max_tau_a2_nm), so at 2.5e-4 the changes of kd_pos, kp_att and k_coup fail it
+(``test_a_changed_gain_fails`` changes kd_pos[0]) and one of kp_pos does not. Rows that left the
+working domain amplify rounding further and are compared to 1e-2 relative. ``.ci/run`` runs this
+module a second time under ``--xla_cpu_max_isa=SSE4_2``. ``python tests/same_numbers_spread.py``
+remeasures the table on a machine.
 """
 
 from pathlib import Path
@@ -33,8 +61,10 @@ import pytest
 
 from mjx_quadarm.sweep import engine, program, spec
 
+pytestmark = pytest.mark.numbers  # .ci/run reruns these under --xla_cpu_max_isa=SSE4_2
+
 DATA = Path(__file__).parent / "data"
-RTOL = 5e-5
+RTOL = 2.5e-4  # 2.9x the largest spread measured across code generations and CPUs (docstring)
 RTOL_OUTSIDE_DOMAIN = 1e-2
 FLOOR = {"tendon_stretch_max": 2e-6, "_deg": 1e-4, "_m": 1e-6, "mp_hat": 1e-5, "_s": 1e-3, "_pct": 1e-3,
          "_cm": 1e-4}  # absolute floors by column name, suffix or prefix (units in the column names)
@@ -58,17 +88,11 @@ def _close(a, b, rtol, floor) -> np.ndarray:
     return both_nan | (np.abs(a - b) <= tol) | (a == b)
 
 
-@pytest.fixture(scope="module")
-def result(tmp_path_factory):
-    out = tmp_path_factory.mktemp("same") / "out"
-    program._COMPILED.clear()
-    return engine.sweep(spec.load(DATA / "same_numbers.toml"), out, progress=False)
-
-
-def test_every_row_equals_the_stored_rows(result):
-    before = pd.read_parquet(DATA / "same_numbers.parquet").sort_values(KEY).reset_index(drop=True)
-    now = result.rows.sort_values(KEY).reset_index(drop=True)
-    assert len(now) == len(before) == 13
+def mismatches(before: pd.DataFrame, now: pd.DataFrame) -> list[str]:
+    """The result cells of ``now`` that differ from ``before`` beyond the tolerance, one line each."""
+    before = before.sort_values(KEY).reset_index(drop=True)
+    now = now.sort_values(KEY).reset_index(drop=True)
+    assert len(now) == len(before)
     assert (now[KEY].to_numpy() == before[KEY].to_numpy()).all()
     cols = [c for c in before.columns if c not in NOT_RESULTS]
     assert set(cols) <= set(now.columns), set(cols) - set(now.columns)
@@ -82,9 +106,39 @@ def test_every_row_equals_the_stored_rows(result):
         else:
             ok = ((a.isna() & b.isna()) | (a.astype(object) == b.astype(object)).fillna(False)).to_numpy(bool)
         for i in np.flatnonzero(~ok):
-            bad.append(f"({before['baseline'][i]}: {before['experiment'][i]}, {before['controller'][i]}/"
-                       f"{before['mode'][i]}) {c}: {a[i]!r} before, {b[i]!r} now")
+            bad.append(f"({before['experiment'][i]}, {before['controller'][i]}/{before['mode'][i]}) {c}: "
+                       f"{a[i]!r} before, {b[i]!r} now")
+    return bad
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("same") / "out"
+    program._COMPILED.clear()
+    return engine.sweep(spec.load(DATA / "same_numbers.toml"), out, progress=False)
+
+
+def test_every_row_equals_the_stored_rows(result):
+    before = pd.read_parquet(DATA / "same_numbers.parquet")
+    assert len(result.rows) == len(before) == 13
+    bad = mismatches(before, result.rows)
     assert not bad, "\n".join(bad[:20])
+
+
+def test_a_changed_gain_fails(result, tmp_path):
+    """The comparison can fail: the tuned gains' kd_pos[0] changed by 1e-3 (relative) moves the
+    tuned row beyond the tolerance (the same compiled program: gains are row data)."""
+    gains = (DATA / "tuned_gains.toml").read_text()
+    old = "kd_pos = [5.13070011138916,"
+    assert old in gains
+    (tmp_path / "tuned_gains.toml").write_text(gains.replace(old, f"kd_pos = [{5.13070011138916 * 1.001!r},"))
+    text = (DATA / "same_numbers.toml").read_text()
+    (tmp_path / "same_numbers.toml").write_text(text)
+    changed = engine.sweep(spec.load(tmp_path / "same_numbers.toml"), tmp_path / "out", progress=False)
+    assert changed.n_programs == 0  # the fixture's compiled program, reused
+    bad = mismatches(result.rows, changed.rows)
+    assert bad, "a 1e-3 change of a gain went unnoticed"
+    assert all("tuned" in b for b in bad), bad  # only the tuned row flies the changed gains
 
 
 def test_one_program_served_every_row(result):

@@ -189,9 +189,9 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
 
 
 def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_path, monkeypatch):
-    """A chunk file can exist and still be bad (the engine reruns it): the sweep then needs the tuned
-    gains, so a finished tuning under out/tuning is loaded whenever it is there; with neither a
-    missing chunk nor a tuning, nothing is tuned."""
+    """A chunk file can exist and still be bad: the store's check (not the file's existence) says the
+    chunk is missing, so the sweep tunes first (its rows need the tuned gains); a finished tuning
+    under out/tuning is loaded whenever it is there."""
     from mjx_quadarm import commands, tuner
     from mjx_quadarm.sweep.plan import plan_chunks
 
@@ -205,8 +205,9 @@ def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_pat
     monkeypatch.setattr(tuner, "tune", lambda sp, o, progress: tuned.append(o) or type("R", (), {"gains": "G"}))
     monkeypatch.setattr(engine, "sweep", lambda sp, o, **kw: swept.append(sp.tuned_gains))
     commands.sweep(s, out, progress=False)
-    assert tuned == [] and swept == [None]
+    assert len(tuned) == 1 and swept == ["G"]  # bad files are missing chunks: tuned first
+    assert list((out / "rows" / "_bad").iterdir())  # and moved aside by the check
     (out / tuner.TUNING_DIR).mkdir()
     (out / tuner.TUNING_DIR / "tune.json").write_text("{}")
     commands.sweep(s, out, progress=False)
-    assert len(tuned) == 1 and swept[-1] == "G"
+    assert len(tuned) == 2 and swept[-1] == "G"

@@ -4,3 +4,7 @@ per plant (``program``), the sweep folder (``store``) and the engine that chains
 ``quadarm sweep`` is ``mjx_quadarm.commands.sweep`` (it tunes first when the spec asks);
 ``engine.sweep(spec, out)`` runs the rows alone; ``store.load_rows(out)`` reads them back.
 """
+
+from .._callable import make_callable as _make_callable
+
+_make_callable(__name__, "mjx_quadarm.commands:sweep")  # mq.sweep(spec, out) is commands.sweep

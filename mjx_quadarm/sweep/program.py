@@ -33,7 +33,7 @@ from ..controllers import LAWS, gains_by_law, law_of, mode_index
 from ..errors import SpecError
 from ..io import true_param_columns
 from ..loop import Carry, Extras, Loop, Row
-from ..numerics import precise
+from ..numerics import float_dtype, precise
 from ..params import PlantParams, nominal_params, scale_vehicle
 from ..plant import Plant
 from ..rollout import index_tree
@@ -63,7 +63,7 @@ class MonteCarlo(NamedTuple):
 
 
 def monte_carlo(spec) -> MonteCarlo:
-    f32 = lambda t: jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), t)  # noqa: E731
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: np.asarray(x, float_dtype()), t)  # noqa: E731
     return MonteCarlo(np.int32(spec.base_seed), f32(spec.perturbation), f32(spec.noise), f32(spec.gust))
 
 
@@ -83,7 +83,7 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
     if tuned_gains is not None:
         variant_gains.setdefault("tuned", tuned_gains)
     n = len(rows)
-    f32 = lambda c: rows[c].to_numpy(np.float32)  # noqa: E731
+    f32 = lambda c: rows[c].to_numpy(float_dtype())  # noqa: E731
     gains, laws, modes = [], np.zeros(n, np.int32), np.zeros(n, np.int32)
     cache: dict = {}
     for i, (c, m, k) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"])):
@@ -95,11 +95,11 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
                 if c not in variant_gains:
                     raise SpecError(f"controller: {c!r} rows need tuned gains ([tune] or sweep.gains)")
                 own = variant_gains[c]
-            cache[key] = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), gains_by_law(c, float(k), own))
+            cache[key] = jax.tree_util.tree_map(lambda x: np.asarray(x, float_dtype()), gains_by_law(c, float(k), own))
         gains.append(cache[key])
         laws[i], modes[i] = LAWS.index(law.name), mode_index(m)
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *gains)
-    factors = np.ones((n, 13), np.float32)
+    factors = np.ones((n, 13), float_dtype())
     if "model" in rows:
         for i, (s, m) in enumerate(zip(rows["seed"], rows["model"])):
             if m != "nominal":
@@ -124,10 +124,11 @@ class Program:
     def __init__(self, plant, noise_on: bool, gust_on: bool, segment_steps: int = SEGMENT_STEPS, unroll: int = 1):
         self.plant, self.segment_steps, self.unroll = plant, int(segment_steps), int(unroll)
         self.loop = Loop(plant, noise=noise_on, gusts=gust_on)
-        f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+        self.dtype = float_dtype()  # float32; float64 for a Program built inside ``jax.enable_x64``
+        f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype), t)  # noqa: E731
         nominal = nominal_params()
         self.act, self.base = f32(nominal.actuator), f32(nominal.vehicle)
-        self.rls = estimation.cast(estimation.RLSParams(), jnp.float32)
+        self.rls = estimation.cast(estimation.RLSParams(), self.dtype)
 
     def vehicle(self, mc: MonteCarlo, inp: RowInputs):
         """``(plant params, controller model, extras, Monte-Carlo vehicle)`` of one row."""
@@ -139,7 +140,7 @@ class Program:
 
     def _init_one(self, mc: MonteCarlo, inp: RowInputs) -> Carry:
         pp, _, extras, _ = self.vehicle(mc, inp)
-        return self.loop.init(pp, inp.row, extras, jnp.float32)
+        return self.loop.init(pp, inp.row, extras, self.dtype)
 
     def _segment_one(self, mc: MonteCarlo, inp: RowInputs, carry: Carry, k0) -> Output:
         pp, model, extras, v = self.vehicle(mc, inp)
@@ -191,7 +192,7 @@ _PLANTS: dict = {}
 
 
 def plant_for(spec):
-    key = (spec.plant, spec.solver_iterations, spec.ls_iterations)
+    key = (spec.plant, spec.solver_iterations, spec.ls_iterations, str(float_dtype()))  # MJX fields take the dtype
     if key not in _PLANTS:
         _PLANTS[key] = Plant(spec.plant, solver_iterations=spec.solver_iterations, ls_iterations=spec.ls_iterations)
     return _PLANTS[key]
@@ -219,7 +220,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     nd = len(devices)
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
     structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on,
-                 LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices))
+                 LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"
     mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
                                                                sharding=replicated), monte_carlo(spec))
