@@ -33,6 +33,13 @@ def allocation_matrix(act: ActuatorParams):
     return jnp.stack([jnp.ones(4), y * jnp.ones(4), -x * jnp.ones(4), c * ROTOR_SPIN])
 
 
+def allocation_inverse(act: ActuatorParams):
+    """``A^-1`` in closed form: the rows of the quad-X allocation are orthogonal (the rotors sit
+    symmetrically, spins alternate), so ``A^-1 = A^T diag(1 / |row_i|^2)`` (tested against ``inv``)."""
+    A = allocation_matrix(act)
+    return A.T / jnp.sum(A * A, axis=1)
+
+
 def _scale_into(dv, up, down):
     """Largest ``s`` in [0, 1] with ``-down <= s dv <= up`` element-wise (``up, down >= 0``)."""
     eps = 1e-12
@@ -54,7 +61,7 @@ class MixerOut(NamedTuple):
 def mix(vehicle: VehicleParams, act: ActuatorParams, u) -> MixerOut:
     """Map a controller command ``u`` (6,) to rotor-speed and joint-torque commands."""
     A = allocation_matrix(act).astype(u.dtype)
-    A_inv = jnp.linalg.inv(A)
+    A_inv = allocation_inverse(act).astype(u.dtype)
     f_lo, f_hi = thrust_bounds(vehicle, act)
     f = jnp.clip(u[0], f_lo, f_hi)
     t_min = act.kf * act.omega_min**2

@@ -277,12 +277,12 @@ def wls_correction(M_ua, M_uu, e, columns, eps_rel):
     correction is exactly zero outside them. Closed form ``A^T (A A^T + eps I)^-1 b`` with
     ``A = L^T M_ua'``, ``b = L^T e`` and ``W = L L^T``; ``eps = eps_rel tr(A A^T) / 2``.
     """
-    L = jnp.linalg.cholesky(jnp.linalg.inv(M_uu))
-    A = L.T @ (M_ua * columns)
-    b = L.T @ e
-    AAt = A @ A.T
-    eps = eps_rel * 0.5 * jnp.trace(AAt) + 1e-30
-    return A.T @ jnp.linalg.solve(AAt + eps * jnp.eye(2, dtype=AAt.dtype), b)
+    P = M_ua * columns
+    N = P @ P.T
+    # with W = L L^T = M_uu^-1: A A^T + eps I = L^T (N + eps M_uu) L, so the correction is
+    # P^T (N + eps M_uu)^-1 e and tr(A A^T) = tr(N M_uu^-1): no factorization (2 x 2 closed forms)
+    eps = eps_rel * 0.5 * jnp.trace(N @ dyn.inv2(M_uu)) + 1e-30
+    return P.T @ (dyn.inv2(N + eps * M_uu) @ e)
 
 
 def swing_gains(gains: MCGGains, model: VehicleParams):
@@ -302,8 +302,7 @@ def _attitude_accel(gains: MCGGains, model: VehicleParams, R_d, ff: AttitudeFF, 
     e_R, e_w, R_e = attitude_errors(R, R_d, w_b, ff.w_d)
     J = jnp.asarray(model.I0, q.dtype)
     w_dot = (-gains.kp_att * e_R - gains.kd_att * e_w) / J + R_e.T @ ff.w_d_dot - hat(w_b) @ (R_e.T @ ff.w_d)
-    Tb_dot = jax.jvp(kin.T_body_euler, (eta,), (eta_dot,))[1]
-    return jnp.linalg.solve(Tb, w_dot - Tb_dot @ eta_dot)
+    return kin.T_body_euler_inv(eta) @ (w_dot - kin.T_body_euler_dot(eta, eta_dot) @ eta_dot)
 
 
 def _mode_entry(table, mode, dtype):
@@ -329,6 +328,7 @@ def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Ref
     g_vec = model.g * jnp.asarray(E_Z, dt)
     M, h, G = dyn.model_terms(model, q, qd) if terms is None else terms
     M_aa, M_au, M_ua, M_uu = M[:8, :8], M[:8, 8:], M[8:, :8], M[8:, 8:]
+    M_uu_inv = dyn.inv2(M_uu)
     B_pinv = input_pinv(q, gains.svd_tol)
     arm_mode = _mode_entry(ARM_CHANNEL_TABLE, mode, bool)
     alpha_dd = -gains.kp_arm * q[6:8] - gains.kd_arm * qd[6:8]
@@ -346,7 +346,7 @@ def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Ref
 
     def law(a_comp):
         """Eqs. 34-35."""
-        qdd_u = -jnp.linalg.solve(M_uu, M_ua @ a_comp + h[8:] + G[8:])
+        qdd_u = -M_uu_inv @ (M_ua @ a_comp + h[8:] + G[8:])
         return B_pinv @ (M_aa @ a_comp + M_au @ qdd_u + h[:8] + G[:8])
 
     a_p = _position_accel(gains, ref, q, qd)
@@ -375,7 +375,7 @@ def mcg_law(gains: MCGGains, model: VehicleParams, act: ActuatorParams, ref: Ref
         d_alpha = gains.k_coup * gains.k_arm * arm_channel.eq11_accel(gains, model, M_ua, theta_r, theta_r_dot)
         d_alpha = d_alpha * arm_channel.range_room(gains, q, qd, d_alpha)
         d_a = jnp.concatenate([jnp.zeros(6, dt), d_alpha])
-        du = B_pinv @ (M_aa @ d_a - M_au @ jnp.linalg.solve(M_uu, M_ua @ d_a))  # eq. 35 is affine in a
+        du = B_pinv @ (M_aa @ d_a - M_au @ (M_uu_inv @ (M_ua @ d_a)))  # eq. 35 is affine in a
         s_arm = shaping.arm_scale(model, act, u, du)
         on_arm = arm_on
         u = jnp.where(on_arm, u + s_arm * du, u)

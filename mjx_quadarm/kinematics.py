@@ -46,6 +46,26 @@ def T_body_euler(eta):
     return jnp.stack([jnp.stack([o, z, -st]), jnp.stack([z, cp, sp * ct]), jnp.stack([z, -sp, cp * ct])])
 
 
+def T_body_euler_inv(eta):
+    """``T_b(eta)^-1`` in closed form, ``eta_dot = T_b^-1 w_body`` (eq. 2 inverted; theta != +-pi/2)."""
+    phi, theta = eta[0], eta[1]
+    sp, cp, ct = jnp.sin(phi), jnp.cos(phi), jnp.cos(theta)
+    tt, sec = jnp.tan(theta), 1.0 / ct
+    z, o = jnp.zeros_like(phi), jnp.ones_like(phi)
+    return jnp.stack([jnp.stack([o, sp * tt, cp * tt]), jnp.stack([z, cp, -sp]), jnp.stack([z, sp * sec, cp * sec])])
+
+
+def T_body_euler_dot(eta, eta_dot):
+    """``d T_b / dt`` along ``eta_dot`` in closed form (eq. 2)."""
+    phi, theta = eta[0], eta[1]
+    dphi, dtheta = eta_dot[0], eta_dot[1]
+    sp, cp, st, ct = jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta)
+    z = jnp.zeros_like(phi)
+    return jnp.stack([jnp.stack([z, z, -ct * dtheta]),
+                      jnp.stack([z, -sp * dphi, cp * ct * dphi - sp * st * dtheta]),
+                      jnp.stack([z, -cp * dphi, -sp * ct * dphi - cp * st * dtheta])])
+
+
 def euler_from_R(R):
     """ZYX Euler angles ``[phi, theta, psi]`` of a rotation matrix (inverse of ``R_world_body``)."""
     phi = jnp.arctan2(R[2, 1], R[2, 2])

@@ -199,56 +199,63 @@ class Loop:
         return Carry(state, est.init(extras.rls, q0, qd0), metrics.init(dtype))
 
     def step(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras, carry: Carry, k):
-        """One control and physics period ``k -> k + 1``: ``(carry, View)``."""
+        """One control and physics period ``k -> k + 1``: ``(carry, View)``. Each stage runs in a
+        ``jax.named_scope`` of its name, so the optimized HLO (and a profile) shows what each costs."""
         plant, act = self.plant, pp.actuator
         state, e, mc = carry
         dtype = state.omega_rotor.dtype
         t = k.astype(dtype) * act.dt
         active = k < row.n_active
-        # measure
-        q, qd = plant.measure(pp, state)
-        q_meas, qd_meas = q, qd
-        if self.noise:
-            n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
-            q_meas, qd_meas = q + n[:10], qd + n[10:]
+        with jax.named_scope("measure"):
+            q, qd = plant.measure(pp, state)
+            q_meas, qd_meas = q, qd
+            if self.noise:
+                n = mcarlo.noise_vector(extras.noise_key, k, extras.noise, dtype)
+                q_meas, qd_meas = q + n[:10], qd + n[10:]
         # model terms: one evaluation at the measured state, shared by the estimator and the law
         estimating = not (_concrete(row.rls) and not bool(row.rls))
         terms = None
-        if estimating:
-            terms, slope = dyn.model_and_payload_terms(model, q_meas, qd_meas)
-        elif self.needs_terms(row):
-            terms = dyn.model_terms(model, q_meas, qd_meas)
+        with jax.named_scope("terms"):
+            if estimating:
+                terms, slope = dyn.model_and_payload_terms(model, q_meas, qd_meas)
+            elif self.needs_terms(row):
+                terms = dyn.model_terms(model, q_meas, qd_meas)
         # estimate (skipped when the row is known, when traced, to fly without the estimator)
         ctrl_model = model
         if estimating:
-            e = est.update(extras.rls, e, terms, slope, model.mp, q_meas, qd_meas, act.dt)
-            mp_ctrl = jnp.where(row.rls, e.m_hat, model.mp)
-            ctrl_model = model._replace(mp=mp_ctrl)
-            terms = dyn.shift_mass(terms, slope, mp_ctrl - model.mp)  # exactly unchanged where rls is off
+            with jax.named_scope("estimate"):
+                e = est.update(extras.rls, e, terms, slope, model.mp, q_meas, qd_meas, act.dt)
+                mp_ctrl = jnp.where(row.rls, e.m_hat, model.mp)
+                ctrl_model = model._replace(mp=mp_ctrl)
+                terms = dyn.shift_mass(terms, slope, mp_ctrl - model.mp)  # exactly unchanged where rls is off
         # reference, feed-forward, control
-        ref = self.reference(row, t)
-        u, info = self.control(row, ctrl_model, act, ref, self.feedforward(row, ctrl_model, t), q_meas, qd_meas,
-                               terms)
-        # observe
-        length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
-        window = traj.window_at(row.scenario, row.sp, dtype)
-        mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
-                                pp.vehicle.lp, traj.entry_at(row.scenario, row.sp, dtype), state.tau_joint)
-        if estimating:
-            v_true = pp.vehicle
-            mp_eff = v_true.m_total - (model.m0 + model.m1 + model.m2)
-            mc_est = metrics.update_estimate(mc_new, t, e.m_hat, v_true.mp, mp_eff)
-            mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
-        mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
-        # actuate
-        u_plant = u if self.input_offset is None else u + self.input_offset(t)
-        f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if self.gusts else None
-        new_state = plant.step(pp, state, u_plant, f_ext)
-        if estimating:
-            e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
-        freeze = mc.diverged | ~active
-        # (astype: under float64 MJX returns some integer fields as int64; the carry keeps its dtypes)
-        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b).astype(a.dtype), state, new_state)
+        with jax.named_scope("reference"):
+            ref = self.reference(row, t)
+        with jax.named_scope("feedforward"):
+            ff = self.feedforward(row, ctrl_model, t)
+        with jax.named_scope("control"):
+            u, info = self.control(row, ctrl_model, act, ref, ff, q_meas, qd_meas, terms)
+        with jax.named_scope("observe"):
+            length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
+            window = traj.window_at(row.scenario, row.sp, dtype)
+            mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
+                                    pp.vehicle.lp, traj.entry_at(row.scenario, row.sp, dtype), state.tau_joint)
+            if estimating:
+                v_true = pp.vehicle
+                mp_eff = v_true.m_total - (model.m0 + model.m1 + model.m2)
+                mc_est = metrics.update_estimate(mc_new, t, e.m_hat, v_true.mp, mp_eff)
+                mc_new = jax.tree_util.tree_map(lambda a, b: jnp.where(row.rls, a, b), mc_est, mc_new)
+            mc = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), mc_new, mc)
+        with jax.named_scope("actuate"):
+            u_plant = u if self.input_offset is None else u + self.input_offset(t)
+            f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if self.gusts else None
+            new_state = plant.step(pp, state, u_plant, f_ext)
+            if estimating:
+                e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
+            freeze = mc.diverged | ~active
+            # (astype: under float64 MJX returns some integer fields as int64; the carry keeps its dtypes)
+            new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b).astype(a.dtype), state,
+                                               new_state)
         view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)
         return Carry(new_state, e, mc), view
 

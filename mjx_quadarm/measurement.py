@@ -58,7 +58,7 @@ def measure(kind: PlantKind | str, v: VehicleParams, qpos, qvel):
     p0, quat, alpha, v0, w_b, alpha_dot, tail, tail_dot = _split(kind, qpos, qvel)
     R0 = kin.R_from_quat(quat)
     eta = kin.euler_from_R(R0)
-    eta_dot = jnp.linalg.solve(kin.T_body_euler(eta), w_b)
+    eta_dot = kin.T_body_euler_inv(eta) @ w_b
 
     def swing(p, R, a, t):
         return kin.swing_from_dir(_cable_vector(kind, v, p, R, a, t))

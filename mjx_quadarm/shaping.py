@@ -17,10 +17,9 @@ thrust, tilt and arm torques.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
-from .actuators import allocation_matrix
+from .actuators import allocation_inverse
 from .params import ActuatorParams, VehicleParams, thrust_bounds
 
 E_Z = (0.0, 0.0, 1.0)
@@ -35,24 +34,37 @@ def _linear_room(x, d, lo, hi):
 
 
 def _tilt_room(model: VehicleParams, a_nom, d, tilt_max, iters: int = 12):
-    """Largest ``s`` in [0, 1] (bisection) with the tilt of ``a_nom + s d + g e_z`` at most ``tilt_max``.
+    """Largest ``s`` on the grid ``k / 2^iters`` in [0, 1] with the tilt of ``a_nom + s d + g e_z`` at
+    most ``tilt_max`` (the value a bisection of ``iters`` halvings finds), in closed form.
 
-    The admissible accelerations form a convex cone, so the admissible ``s`` form an interval.
+    The admissible accelerations form a convex cone, so the admissible ``s`` form an interval that
+    holds 0 where ``a_nom`` is admissible; its end is the first root in (0, 1] of
+    ``f_z(s)^2 - cos^2(tilt_max) |f(s)|^2`` (a quadratic in ``s``, with ``f = a_nom + s d + g e_z``).
     """
     g_vec = model.g * jnp.asarray(E_Z, a_nom.dtype)
     cos_max = jnp.cos(tilt_max)
+    c = a_nom + g_vec
+    k = cos_max * cos_max
 
     def ok(s):
-        f = a_nom + s * d + g_vec
+        f = c + s * d
         return f[2] >= cos_max * jnp.linalg.norm(f)
 
-    def bisect(_, lo_hi):
-        lo, hi = lo_hi
-        mid = 0.5 * (lo + hi)
-        return jnp.where(ok(mid), mid, lo), jnp.where(ok(mid), hi, mid)
-
+    alpha = d[2] * d[2] - k * jnp.dot(d, d)
+    beta = 2.0 * (c[2] * d[2] - k * jnp.dot(c, d))
+    gamma = c[2] * c[2] - k * jnp.dot(c, c)
+    disc = jnp.sqrt(jnp.maximum(beta * beta - 4.0 * alpha * gamma, 0.0))
+    quad = jnp.abs(alpha) > 1e-12 * jnp.maximum(jnp.abs(beta), 1e-30)
+    a_safe = jnp.where(quad, alpha, 1.0)
+    r1, r2 = (-beta - disc) / (2.0 * a_safe), (-beta + disc) / (2.0 * a_safe)
+    big = jnp.asarray(jnp.inf, a_nom.dtype)
+    first = jnp.minimum(jnp.where(r1 > 0, r1, big), jnp.where(r2 > 0, r2, big))
+    linear = jnp.where(beta < 0, -gamma / jnp.where(beta < 0, beta, -1.0), big)
+    s_star = jnp.clip(jnp.where(quad, first, linear), 0.0, 1.0)
+    n = 2.0**iters
+    lo = jnp.floor(s_star * n) / n
+    lo = jnp.where(ok(lo), lo, jnp.maximum(lo - 1.0 / n, 0.0))  # a root rounded up onto the grid
     one = jnp.ones((), a_nom.dtype)
-    lo, _ = jax.lax.fori_loop(0, iters, bisect, (0.0 * one, one))
     return jnp.where(ok(one), one, jnp.where(ok(0.0 * one), lo, 0.0 * one))
 
 
@@ -60,7 +72,7 @@ def _rotor_room(model: VehicleParams, act: ActuatorParams, u, du):
     """Largest ``s >= 0`` keeping every rotor thrust of ``u + s du`` (thrust and roll/pitch torque)
     within the rotor-speed bounds."""
     dt = u.dtype
-    A_inv = jnp.linalg.inv(allocation_matrix(act).astype(dt))
+    A_inv = allocation_inverse(act).astype(dt)
     t_lo, t_hi = act.kf * act.omega_min**2, act.kf * act.omega_max**2
     wrench = lambda x: A_inv @ jnp.concatenate([x[0:3], jnp.zeros(1, dt)])  # noqa: E731
     return _linear_room(wrench(u), wrench(du), t_lo, t_hi)

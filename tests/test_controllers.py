@@ -155,3 +155,44 @@ def test_mcg_realizes_a_feasible_command_exactly(x64):
 def test_pd_rejects_swing_modes():
     with pytest.raises(ValueError, match="mode"):
         C.make_controller("pd", "coop")
+
+
+def test_allocation_inverse_is_the_inverse():
+    from mjx_quadarm.actuators import allocation_inverse, allocation_matrix
+    from mjx_quadarm.params import nominal_params
+
+    act = nominal_params().actuator
+    for a in (act, act._replace(arm_length=0.4, km=3e-7)):
+        A = np.asarray(allocation_matrix(a), float)
+        np.testing.assert_allclose(np.asarray(allocation_inverse(a), float), np.linalg.inv(A), rtol=1e-6, atol=1e-9)
+
+
+def test_closed_form_tilt_room_equals_a_bisection():
+    """The tilt room's closed form returns what 12 halvings of [0, 1] find (a grid of 2^-12), but for
+    float32 ties on the boundary (one grid step, at most 0.1 % of the cases)."""
+    from mjx_quadarm import shaping
+    from mjx_quadarm.params import nominal_params
+
+    v = nominal_params().vehicle
+    tilt_max = jnp.float32(np.pi / 6)
+
+    def bisect(a_nom, d):
+        c = a_nom + v.g * jnp.asarray([0.0, 0.0, 1.0], a_nom.dtype)
+        ok = lambda s: (c + s * d)[2] >= jnp.cos(tilt_max) * jnp.linalg.norm(c + s * d)  # noqa: E731
+
+        def body(_, lh):
+            mid = 0.5 * (lh[0] + lh[1])
+            return jnp.where(ok(mid), mid, lh[0]), jnp.where(ok(mid), lh[1], mid)
+
+        one = jnp.ones((), a_nom.dtype)
+        lo, _ = jax.lax.fori_loop(0, 12, body, (0.0 * one, one))
+        return jnp.where(ok(one), one, jnp.where(ok(0.0 * one), lo, 0.0 * one))
+
+    rng = np.random.default_rng(1)
+    a = jnp.asarray(rng.normal(0, 4, (5000, 3)), jnp.float32)
+    d = jnp.asarray(rng.normal(0, 6, (5000, 3)), jnp.float32)
+    got = np.asarray(jax.jit(jax.vmap(lambda x, y: shaping._tilt_room(v, x, y, tilt_max)))(a, d))
+    want = np.asarray(jax.jit(jax.vmap(bisect))(a, d))
+    assert ((want > 0) & (want < 1)).sum() > 1000  # the cases where the room is a root
+    diff = np.abs(got - want)
+    assert diff.max() <= 2.0**-12 + 1e-7 and (diff > 0).mean() <= 1e-3

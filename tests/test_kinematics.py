@@ -45,3 +45,13 @@ def test_forward_kinematics_hanging_and_arm_moves_hook(x64):
     # SPEC section 1: joint 2 swings the hook sideways by l2 sin(alpha2)
     fk2 = kin.forward_kinematics(v, jnp.zeros(10).at[7].set(0.5))
     np.testing.assert_allclose(fk2.p_world_hook[0], -v.l2 * np.sin(0.5), atol=1e-12)
+
+
+def test_closed_form_T_b_inverse_and_derivative(x64):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        eta = jnp.asarray(rng.uniform(-1.3, 1.3, 3))
+        eta_dot = jnp.asarray(rng.uniform(-5, 5, 3))
+        np.testing.assert_allclose(kin.T_body_euler_inv(eta) @ kin.T_body_euler(eta), np.eye(3), atol=1e-12)
+        want = jax.jvp(kin.T_body_euler, (eta,), (eta_dot,))[1]
+        np.testing.assert_allclose(kin.T_body_euler_dot(eta, eta_dot), want, atol=1e-12)
