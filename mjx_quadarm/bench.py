@@ -295,7 +295,6 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
     ``proxies_only`` records them without timing (rates NaN, no CPU baseline)."""
     import jax
     import mujoco
-    import pandas as pd
 
     from . import __version__
     from .plant import Plant
@@ -338,6 +337,7 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
                         error = str(e)[:200]
                 records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
                                 "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": error, **p})
+                _write_partial(records, out, on_gpu, proxies_only)  # what a call cut short still keeps
         if cpu_baseline and not proxies_only:
             for b in cpu_batches:
                 rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
@@ -345,13 +345,21 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
                 records.append({**common, "kind": "cpu_mujoco_c", "plant": plant_name, "batch": b,
                                 "n_steps": cpu_steps, "steps_per_s": rate, "compile_s": np.nan, "workers": nw,
                                 "error": ""})
+                _write_partial(records, out, on_gpu, proxies_only)
+    df = _write_partial(records, out, on_gpu, proxies_only)
+    if not proxies_only:
+        plot_bench(df, Path(out) / f"bench-{'gpu' if on_gpu else 'cpu'}.png")
+    return df
+
+
+def _write_partial(records, out, on_gpu: bool, proxies_only: bool):
+    """The table so far, written to ``out/bench-{cpu,gpu}[-proxies].parquet``."""
+    import pandas as pd
+
     df = pd.DataFrame(records)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = "gpu" if on_gpu else "cpu"
-    df.to_parquet(out / f"bench-{tag}{'-proxies' if proxies_only else ''}.parquet", index=False)
-    if not proxies_only:
-        plot_bench(df, out / f"bench-{tag}.png")
+    df.to_parquet(out / f"bench-{'gpu' if on_gpu else 'cpu'}{'-proxies' if proxies_only else ''}.parquet", index=False)
     return df
 
 
