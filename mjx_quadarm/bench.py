@@ -178,9 +178,9 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
     with precise():
         c_closed = jax.jit(jax.vmap(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
             pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
-        c_phys = jax.jit(jax.vmap(physics)).lower(pp, carry.plant).compile()
+        c_phys = jax.jit(jax.vmap(physics)).lower(pp, jax.vmap(plant.expand)(pp, carry.plant)).compile()
     return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
-            "physics_mjx": _proxies(c_phys, batch, nbytes(carry.plant.data))}
+            "physics_mjx": _proxies(c_phys, batch, nbytes(jax.vmap(plant.expand)(pp, carry.plant).data))}
 
 
 # ---------------------------------------------------------------------------------------------- CPU baseline

@@ -44,7 +44,7 @@ from .attitude import desired_rotation, feedforward_rates
 from .controllers import LAWS, AttitudeFF, ControlInfo
 from .measurement import cable_length, payload_position
 from .params import PlantParams, VehicleParams
-from .plant import Plant, PlantState
+from .plant import CompactState, Plant, PlantState
 
 
 class Row(NamedTuple):
@@ -89,9 +89,10 @@ def default_extras(dtype=jnp.float32) -> Extras:
 
 
 class Carry(NamedTuple):
-    """The loop's state between steps."""
+    """The loop's state between steps: the plant's compact state (what its next step reads,
+    ``plant.CompactState``: 0.2 kB where the whole ``mjx.Data`` is several), the estimator, the metrics."""
 
-    plant: PlantState
+    plant: CompactState
     estimator: est.RLSState
     metrics: metrics.MetricsCarry
 
@@ -108,7 +109,7 @@ class View(NamedTuple):
     info: ControlInfo
     cable_length: jnp.ndarray
     state: PlantState  # plant state at the step's start
-    new_state: PlantState  # after the step (frozen rows: unchanged)
+    new_state: PlantState  # after the step (frozen rows: its rotor and joint lags unchanged)
     mp_model: jnp.ndarray  # the payload mass in the controller's model [kg]
 
 
@@ -196,13 +197,14 @@ class Loop:
         dtype = jnp.zeros(()).dtype if dtype is None else dtype
         state = self.plant.init(pp, initial_q(dtype))
         q0, qd0 = self.plant.measure(pp, state)
-        return Carry(state, est.init(extras.rls, q0, qd0), metrics.init(dtype))
+        return Carry(self.plant.compact(state), est.init(extras.rls, q0, qd0), metrics.init(dtype))
 
     def step(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras, carry: Carry, k):
         """One control and physics period ``k -> k + 1``: ``(carry, View)``. Each stage runs in a
         ``jax.named_scope`` of its name, so the optimized HLO (and a profile) shows what each costs."""
         plant, act = self.plant, pp.actuator
-        state, e, mc = carry
+        compact, e, mc = carry
+        state = plant.expand(pp, compact)
         dtype = state.omega_rotor.dtype
         t = k.astype(dtype) * act.dt
         active = k < row.n_active
@@ -249,15 +251,16 @@ class Loop:
         with jax.named_scope("actuate"):
             u_plant = u if self.input_offset is None else u + self.input_offset(t)
             f_ext = mcarlo.gust_force(extras.gust, extras.gust_draw, t) if self.gusts else None
-            new_state = plant.step(pp, state, u_plant, f_ext)
-            if estimating:
-                e = est.applied(e, applied_input(act, new_state.omega_rotor, new_state.tau_joint))
+            stepped = plant.step(pp, state, u_plant, f_ext)
             freeze = mc.diverged | ~active
-            # (astype: under float64 MJX returns some integer fields as int64; the carry keeps its dtypes)
-            new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b).astype(a.dtype), state,
-                                               new_state)
+            # one select of the compact state (what the next step reads) freezes a finished row
+            new_compact = jax.tree_util.tree_map(lambda a, b: jnp.where(freeze, a, b).astype(a.dtype), compact,
+                                                 plant.compact(stepped))
+            new_state = stepped._replace(omega_rotor=new_compact.omega_rotor, tau_joint=new_compact.tau_joint)
+            if estimating:
+                e = est.applied(e, applied_input(act, stepped.omega_rotor, stepped.tau_joint))
         view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)
-        return Carry(new_state, e, mc), view
+        return Carry(new_compact, e, mc), view
 
     # ------------------------------------------------------------------ whole rollouts
     def run(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras | None, n_steps: int,

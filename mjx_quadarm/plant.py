@@ -47,6 +47,25 @@ class PlantState(NamedTuple):
     tau_joint: jnp.ndarray  # (2,) applied arm-joint torques [N m]
 
 
+class CompactData(NamedTuple):
+    """What of ``mjx.Data`` the next step reads (positions, velocities, the solver's warm start, time):
+    the loop's carry holds this, and ``Plant.expand`` rebuilds a full ``mjx.Data`` from it (MuJoCo
+    derives everything else from ``qpos``, ``qvel`` and the inputs each step)."""
+
+    qpos: jnp.ndarray
+    qvel: jnp.ndarray
+    qacc_warmstart: jnp.ndarray
+    time: jnp.ndarray
+
+
+class CompactState(NamedTuple):
+    """``PlantState`` with ``CompactData`` in place of ``mjx.Data`` (the closed loop's carry)."""
+
+    data: CompactData
+    omega_rotor: jnp.ndarray
+    tau_joint: jnp.ndarray
+
+
 TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant by default (module docstring)
 
 
@@ -184,6 +203,17 @@ class Plant:
         """Advance one period with raw MuJoCo ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
         data = mjx.step(self.model(params), state.data.replace(ctrl=ctrl.astype(state.data.qpos.dtype)))
         return state._replace(data=data)
+
+    def compact(self, state: PlantState) -> CompactState:
+        """The part of ``state`` the next step needs (``CompactData``)."""
+        d = state.data
+        return CompactState(CompactData(d.qpos, d.qvel, d.qacc_warmstart, d.time), state.omega_rotor, state.tau_joint)
+
+    def expand(self, params: PlantParams, c: CompactState) -> PlantState:
+        """A full ``PlantState`` from a ``CompactState`` (zeros for what MuJoCo derives in the step)."""
+        data = mjx.make_data(self.model(params)).replace(qpos=c.data.qpos, qvel=c.data.qvel,
+                                                        qacc_warmstart=c.data.qacc_warmstart, time=c.data.time)
+        return PlantState(data, c.omega_rotor, c.tau_joint)
 
     def measure(self, params: PlantParams, state: PlantState):
         """10-DOF ``(q, q_dot)`` of the current state (see ``measurement.measure``)."""
