@@ -17,3 +17,18 @@ def test_ratios_leave_out_the_cpu_baselines_batch():
     assert per_batch["closed/physics"].iloc[0] == 0.5
     assert not per_batch.isna().any().any()
     assert np.isclose(best.set_index("plant").loc["tendon", "mjx/cpu"], 2.5)
+
+
+def test_hlo_counts_and_the_proxy_table():
+    text = """
+  %a = f32[8]{0} fusion(%p0), kind=kLoop, calls=%fused_computation
+  %b = (f32[8]{0}, s32[]) while(%t), condition=%cond, body=%body
+  %c = f32[8]{0} custom-call(%a), custom_call_target="lapack_sgetrf_ffi"
+  %d = f32[8]{0} fusion(%c), kind=kInput, calls=%fused_computation.1
+"""
+    assert bench.hlo_counts(text) == {"n_fusions": 2, "n_custom_calls": 1, "n_while": 1}
+    row = lambda kind, f, b: {"plant": "tendon", "batch": 4, "kind": kind, "flops_per_vstep": f,  # noqa: E731
+                              "bytes_per_vstep": b, "n_fusions": 10, "n_custom_calls": 0, "n_while": 1,
+                              "carry_bytes_per_vehicle": 100.0}
+    t = bench.proxy_table(pd.DataFrame([row("closed_loop", 3.0, 30.0), row("physics_mjx", 1.0, 10.0)]))
+    assert t["bytes controller"].iloc[0] == 20.0 and t["flops closed"].iloc[0] == 3.0
