@@ -175,12 +175,13 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
         return plant.step_wrench(pp, state, ctrl)
 
     nbytes = lambda t: float(sum(x.nbytes for x in jax.tree_util.tree_leaves(t)))  # noqa: E731
+    state = jax.jit(jax.vmap(plant.expand))(pp, carry.plant)  # the full plant state the physics step takes
     with precise():
         c_closed = jax.jit(jax.vmap(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
             pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
-        c_phys = jax.jit(jax.vmap(physics)).lower(pp, jax.vmap(plant.expand)(pp, carry.plant)).compile()
+        c_phys = jax.jit(jax.vmap(physics)).lower(pp, state).compile()
     return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
-            "physics_mjx": _proxies(c_phys, batch, nbytes(jax.vmap(plant.expand)(pp, carry.plant).data))}
+            "physics_mjx": _proxies(c_phys, batch, nbytes(state.data))}
 
 
 # ---------------------------------------------------------------------------------------------- CPU baseline
@@ -321,7 +322,7 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
                                                                       repeats)),
                              ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))):
                 p = prox.get(kind, dict.fromkeys(PROXY_COLUMNS, np.nan))
-                if p:
+                if prox:
                     progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {p['flops_per_vstep']:.3g} flops, "
                              f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
                              f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "

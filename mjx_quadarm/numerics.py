@@ -21,7 +21,7 @@ MATMUL_PRECISION = "highest"
 def float_dtype():
     """The programs' float dtype: float32, or float64 inside ``jax.enable_x64`` (the float64 reference
     runs of the tests and the spread measurements; never enabled at import)."""
-    return jnp.zeros(()).dtype
+    return jnp.dtype(jax.dtypes.canonicalize_dtype(jnp.float64))  # no array made: called per column at start-up
 
 
 def precise():

@@ -82,19 +82,23 @@ def test_gradient_of_metric_wrt_gains_is_finite():
 
 def test_forced_divergence_is_marked_and_isolated(tendon_plant):
     """A vehicle with destabilizing gains diverges inside a batch; its neighbours equal the same vehicles
-    in a batch without it (one compiled program serves both batches)."""
+    in a batch without it (one compiled program serves both batches). The figure-8's lift-off moves
+    sideways, so the reference itself tilts the vehicle: a vertical lift-off (the step's) leaves the
+    unstable attitude loop at its equilibrium until rounding seeds it, which took 0.66 s with the
+    default XLA CPU code and 5.3 s under --xla_cpu_max_isa=SSE4_2; this lift-off diverges at 0.255 s
+    under both."""
     n = 3000
     p = nominal_params()
     good = C.pd_gains()
     bad = good._replace(kp_att=-20.0 * good.kp_att)
-    sp = T.make_params("step")
-    roll = make_rollout(tendon_plant, "pd", "none", "step", n)
+    sp = T.make_params("figure8")
+    roll = make_rollout(tendon_plant, "pd", "none", "figure8", n)
     batch = jax.jit(jax.vmap(lambda g: roll(p, p.vehicle, g, sp)[0]))
     from mjx_quadarm.rollout import stack_trees, index_tree
 
     mc = jax.device_get(batch(stack_trees([good, bad, good])))
     clean = jax.device_get(batch(stack_trees([good, good, good])))
-    res = [metrics.finalize(T.Scenario.STEP, index_tree(mc, i), T.window("step", sp), 1e-3) for i in range(3)]
+    res = [metrics.finalize(T.Scenario.FIGURE8, index_tree(mc, i), T.window("figure8", sp), 1e-3) for i in range(3)]
     assert res[1]["status"] == "diverged" and np.isfinite(res[1]["status_time_s"])
     for i in (0, 2):
         assert res[i]["status"] != "diverged"
