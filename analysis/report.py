@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import load, plots
-from .summary import format_table, summary
-from .tables import Table, build_tables, improvement, write_tables
+from mjx_quadarm.analysis import load, plots
+from mjx_quadarm.analysis.summary import format_table, summary
+from mjx_quadarm.analysis.tables import Table, build_tables, improvement, write_tables
 
 ARM_L2 = 0.0589  # link 2 [m] (Table 3): the arm's reach at the hook
 

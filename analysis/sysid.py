@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .tables import markdown_lines, mean_ci_text
+from mjx_quadarm.analysis.tables import markdown_lines, mean_ci_text
 
 PAPER_CORRELATION = 0.691
 

@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mjx_quadarm import front as F
-from mjx_quadarm.controllers import mcg_gains
-
-from .tables import K_COUP_TABLE, cell, markdown_lines
+from mjx_quadarm.analysis.tables import K_COUP_TABLE, cell, markdown_lines
+from mjx_quadarm.control.laws import mcg_gains
+from mjx_quadarm.tune import front as F
 
 GAIN_FIELDS = ("kp_pos", "kd_pos", "kp_att", "kd_att", "kp_arm", "kd_arm", "swing_stiffness", "swing_damping",
                "k_coup")

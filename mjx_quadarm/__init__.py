@@ -24,13 +24,13 @@ __version__ = "0.1.0"
 #   df = mq.load_rows("out/quick")                     # sweep.store.load_rows -> DataFrame
 #   tables = mq.tables("out/quick")                    # commands.tables -> [analysis.tables.Table]
 _API = {
-    "sweep": ("sweep", None),  # modules callable as their function (_callable.py): Python sets a
-    "sysid": ("sysid", None),  # submodule as the package's attribute on import, so the module is
-    "bench": ("bench", None),  # the API's name
-    "tune": ("commands", "tune"),
+    "sweep": ("sweep", None),  # modules callable as their function (core/callable_module.py): Python
+    "sysid": ("sysid", None),  # sets a submodule as the package's attribute on import, so the
+    "tune": ("tune", None),  # module is the API's name
+    "bench": ("bench", None),
     "tables": ("commands", "tables"),
     "load_rows": ("sweep.store", "load_rows"),
-    "run": ("single", "run"),
+    "run": ("one_run", "run"),
     "validate": ("validation", "validate"),
 }
 __all__ = sorted(_API) + ["__version__"]

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._callable import make_callable
+from mjx_quadarm.core.callable_module import make_callable
 
 GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
 CPU_BATCHES = (16, 64, 128)  # mcg batches of 256 deadlock XLA's CPU runtime here
@@ -42,7 +42,7 @@ def cpu_model() -> str:
 
 
 def _bench_spec(plant: str):
-    from .sweep.spec import parse
+    from mjx_quadarm.sweep.spec import parse
 
     return parse(f'[sweep]\nname = "bench"\nplant = "{plant}"\n[[experiment]]\nname = "bench"\n'
                  f'scenario = "figure8"\ncontrollers = ["pd"]\n', "bench")
@@ -51,8 +51,8 @@ def _bench_spec(plant: str):
 def _inputs(batch: int, controller: str, n_steps: int, mode: str = "none"):
     import pandas as pd
 
-    from . import trajectories as traj
-    from .sweep.program import row_inputs
+    from mjx_quadarm.loop import scenarios as traj
+    from mjx_quadarm.sweep.program import row_inputs
 
     i = np.arange(batch)
     sp = traj.make_params("figure8", 1.5)
@@ -79,7 +79,7 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     """The sweep's own program (``sweep.program.Program``, every row as data), one call of ``n_steps`` steps."""
     import jax
 
-    from .sweep.program import Program, monte_carlo
+    from mjx_quadarm.sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps)
@@ -87,7 +87,7 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     args = jax.device_put(_inputs(batch, controller, n_steps, mode))
     carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
     t0 = time.perf_counter()
-    from .numerics import precise
+    from mjx_quadarm.core.numerics import precise
 
     with precise():
         compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile()
@@ -100,9 +100,9 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
     import jax
     import jax.numpy as jnp
 
-    from .actuators import hover_omega, rotor_thrusts
-    from .params import nominal_params
-    from .rollout import initial_q
+    from mjx_quadarm.plant.actuators import hover_omega, rotor_thrusts
+    from mjx_quadarm.model.params import nominal_params
+    from mjx_quadarm.loop.rollout import initial_q
 
     nominal = nominal_params()
     inp = _inputs(batch, "pd", n_steps)
@@ -118,7 +118,7 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
     fn = jax.vmap(one)
     args = jax.device_put((inp.m_p, inp.l_p))
     t0 = time.perf_counter()
-    from .numerics import precise
+    from mjx_quadarm.core.numerics import precise
 
     with precise():
         compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
@@ -157,8 +157,8 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
     import jax
     import jax.numpy as jnp
 
-    from .numerics import precise
-    from .sweep.program import Program, monte_carlo
+    from mjx_quadarm.core.numerics import precise
+    from mjx_quadarm.sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1)
@@ -192,16 +192,16 @@ def _cpu_worker(args):
     import jax.numpy as jnp
     import mujoco
 
-    from . import metrics
-    from . import trajectories as traj
-    from .actuators import hover_omega, lag, mix, rotor_thrusts
-    from .attitude import desired_rotation, feedforward_rates
-    from .controllers import AttitudeFF, default_gains, law_of, make_controller
-    from .measurement import cable_length, measure
-    from .mjcf import PlantKind
-    from .params import nominal_params
-    from .plant import Plant
-    from .rollout import initial_q
+    from mjx_quadarm.loop import metrics
+    from mjx_quadarm.loop import scenarios as traj
+    from mjx_quadarm.plant.actuators import hover_omega, lag, mix, rotor_thrusts
+    from mjx_quadarm.control.attitude import desired_rotation, feedforward_rates
+    from mjx_quadarm.control.laws import AttitudeFF, default_gains, law_of, make_controller
+    from mjx_quadarm.plant.measurement import cable_length, measure
+    from mjx_quadarm.plant.mjcf import PlantKind
+    from mjx_quadarm.model.params import nominal_params
+    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.loop.rollout import initial_q
 
     kind = PlantKind(plant_name)
     p = nominal_params()
@@ -297,8 +297,8 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
     import jax
     import mujoco
 
-    from . import __version__
-    from .plant import Plant
+    from mjx_quadarm import __version__
+    from mjx_quadarm.plant.mjx_plant import Plant
 
     dev = jax.devices()[0]
     on_gpu = dev.platform != "cpu"
@@ -428,4 +428,4 @@ def plot_bench(df, path):
     plt.close(fig)
 
 
-make_callable(__name__, "mjx_quadarm.bench:bench")  # the Python API's mq.bench(...) (mjx_quadarm/_callable.py)
+make_callable(__name__, "mjx_quadarm.bench:bench")  # the Python API's mq.bench(...) (core/callable_module.py)

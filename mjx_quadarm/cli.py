@@ -11,11 +11,10 @@ import sys
 import time
 from pathlib import Path
 
-from .analysis.summary import format_table, summary
-
-from . import interrupt
-from .outdir import check_writable
-from .versions import MujocoPairError, check_mujoco_pair
+from mjx_quadarm.analysis.summary import format_table, summary
+from mjx_quadarm.core import interrupt
+from mjx_quadarm.core.outdir import check_writable
+from mjx_quadarm.plant.versions import MujocoPairError, check_mujoco_pair
 
 
 class UsageError(Exception):
@@ -31,7 +30,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_validate(args) -> int:
-    from .validation import format_table, validate
+    from mjx_quadarm.validation import format_table, validate
 
     names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
     t0 = time.perf_counter()
@@ -46,7 +45,7 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .single import run
+    from mjx_quadarm.one_run import run
 
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
@@ -72,10 +71,10 @@ def _interrupted() -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from . import commands
-    from .errors import SpecError
-    from .sweep import engine
-    from .sweep.store import MANIFEST
+    from mjx_quadarm import commands
+    from mjx_quadarm.core.errors import SpecError
+    from mjx_quadarm.sweep import engine
+    from mjx_quadarm.sweep.store import MANIFEST
 
     if args.coordinator or args.num_processes is not None or args.process_id is not None:
         engine.init_distributed(args.coordinator, args.num_processes, args.process_id)
@@ -102,7 +101,7 @@ def _cmd_sweep(args) -> int:
     if not rows.empty:
         import json
 
-        from .analysis.tables import build_tables
+        from mjx_quadarm.analysis.tables import build_tables
 
         manifest = json.loads((Path(args.out) / MANIFEST).read_text())
         for t in build_tables(rows, manifest):
@@ -111,9 +110,9 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from . import commands
-    from .errors import SpecError
-    from .sweep import engine
+    from mjx_quadarm import commands
+    from mjx_quadarm.core.errors import SpecError
+    from mjx_quadarm.sweep import engine
 
     engine.enable_compile_cache()
     interrupt.install(f"interrupted; a finished tuning and finished chunks are kept under {args.out}; rerun the "
@@ -130,7 +129,7 @@ def _cmd_tune(args) -> int:
           f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (weighting w{info.get('chosen', 0)}, step "
           f"{info['best_step']} of {info['tune']['steps']}), {info['seconds_per_step_median']:.2f} s per optimizer "
           f"step on {info['device']}")
-    from .analysis.tuning import front_table, heldout_metrics
+    from mjx_quadarm.analysis.tuning import front_table, heldout_metrics
 
     if held is not None:
         print(format_table(front_table(result, held)))
@@ -142,15 +141,15 @@ def _cmd_tune(args) -> int:
 
 
 def _cmd_sysid(args) -> int:
-    from . import commands
-    from .errors import SpecError
+    from mjx_quadarm import commands
+    from mjx_quadarm.core.errors import SpecError
 
     try:
         params, summary_df, per_dof, base = commands.sysid(args.spec, args.out,
                                                    progress=lambda m: print(m, file=sys.stderr, flush=True))
     except (SpecError, ValueError) as e:
         raise UsageError(str(e)) from None
-    from .analysis.sysid import base_table, correlation_table
+    from mjx_quadarm.analysis.sysid import base_table, correlation_table
 
     print(format_table(base_table(base)))
     print()
@@ -161,7 +160,7 @@ def _cmd_sysid(args) -> int:
 
 
 def _load_dir(path):
-    from . import analysis
+    from mjx_quadarm import analysis
 
     try:
         return analysis.load(path)
@@ -170,7 +169,7 @@ def _load_dir(path):
 
 
 def _cmd_tables(args) -> int:
-    from .analysis.tables import build_tables, write_tables
+    from mjx_quadarm.analysis.tables import build_tables, write_tables
 
     rows, manifest = _load_dir(args.dir)
     tables = build_tables(rows, manifest)
@@ -184,7 +183,7 @@ def _cmd_tables(args) -> int:
 
 
 def _cmd_heatmaps(args) -> int:
-    from .analysis import plots
+    from mjx_quadarm.analysis import plots
 
     rows, _ = _load_dir(args.dir)
     paths = plots.heatmaps(rows, args.out) + plots.distributions(rows, args.out)
@@ -194,7 +193,7 @@ def _cmd_heatmaps(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .analysis.report import write_report
+    from mjx_quadarm.analysis.report import write_report
 
     _load_dir(args.dir)
     print(f"wrote {write_report(args.dir)}")
@@ -212,10 +211,10 @@ def _ints(text: str, field: str) -> tuple[int, ...]:
 
 
 def _cmd_bench(args) -> int:
-    from . import bench
-    from .sweep.engine import enable_compile_cache
-    from .controllers import check_mode, law_of
-    from .mjcf import PlantKind
+    from mjx_quadarm import bench
+    from mjx_quadarm.sweep.engine import enable_compile_cache
+    from mjx_quadarm.control.laws import check_mode, law_of
+    from mjx_quadarm.plant.mjcf import PlantKind
 
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
@@ -248,7 +247,7 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from mjx_quadarm import __version__
 
     parser = _Parser(prog="quadarm", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mjx_quadarm {__version__}")

@@ -11,17 +11,18 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from . import analysis
-from .analysis.sysid import write_sysid_report
-from .analysis.tables import build_tables, write_tables
-from .analysis.tuning import write_tuning_report
-
-from . import sysid as sysid_mod
-from . import tuner
-from .sweep import engine
-from .sweep.spec import SweepSpec, expand, load
-from .sweep.plan import plan_chunks
-from .sweep.store import check_out_for, finished_chunks, lock, spec_hash
+from mjx_quadarm import analysis
+from mjx_quadarm.analysis.sysid import write_sysid_report
+from mjx_quadarm.analysis.tables import build_tables, write_tables
+from mjx_quadarm.analysis.tuning import write_tuning_report
+from mjx_quadarm.sweep import engine
+from mjx_quadarm.sweep.plan import plan_chunks
+from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.sweep.spec import SweepSpec, load
+from mjx_quadarm.sweep.store import check_out_for, finished_chunks, lock, spec_hash
+from mjx_quadarm.sysid.pipeline import run_sysid
+from mjx_quadarm.sysid.spec import SysidSpec, load_spec
+from mjx_quadarm.tune import run as tuner
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -70,9 +71,9 @@ def sysid(spec, out: str | Path, progress=print):
 
     Returns ``(params, summary, per_dof, base)`` DataFrames.
     """
-    if not isinstance(spec, sysid_mod.SysidSpec):
-        spec = sysid_mod.load_spec(spec)
-    params, summary, per_dof, base, meta = sysid_mod.run_sysid(spec, out, progress)
+    if not isinstance(spec, SysidSpec):
+        spec = load_spec(spec)
+    params, summary, per_dof, base, meta = run_sysid(spec, out, progress)
     write_sysid_report(Path(out), spec, params, summary, per_dof, meta, base)
     return params, summary, per_dof, base
 

@@ -12,14 +12,14 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
-from . import actuators
-from . import dynamics as dyn
-from . import kinematics as kin
-from .measurement import cable_length, payload_position
-from .params import PlantParams, nominal_params, thrust_bounds
-from .plant import Plant, hover_state
+from mjx_quadarm.model import dynamics as dyn, kinematics as kin
+from mjx_quadarm.model.params import PlantParams, nominal_params, thrust_bounds
+from mjx_quadarm.plant import actuators
+from mjx_quadarm.plant.measurement import cable_length, payload_position
+from mjx_quadarm.plant.mjx_plant import Plant, hover_state
 
 
 class Check(NamedTuple):
@@ -52,8 +52,6 @@ def random_states(n: int, seed: int = 0, rate_scale: float = 0.5):
 
 def _mujoco_M_G(plant: Plant, params: PlantParams, q):
     """MuJoCo C mass matrix and gravity (bias at zero velocity) at a 10-DOF configuration."""
-    import mujoco
-
     m = plant.mj_model
     d = mujoco.MjData(m)
     qpos, _ = plant.q10_to_mj(params, jnp.asarray(q), jnp.zeros(10))

@@ -34,7 +34,7 @@ fi
 if [ "$what" = extras ] || { [ "$what" = paper ] && [ "$(left)" -gt 150 ]; }; then
   timeout --signal=INT -k 20 "$(left)" python3 - <<'PY' 2>&1 | tee "$OUT/precision.log"
 import os
-from mjx_quadarm import tuner
+from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.sweep.spec import load
 df = tuner.precision_check(load("sweeps/tune_front.toml"))
 print(df.to_string())
@@ -44,7 +44,7 @@ fi
 if [ "$what" = extras ]; then
   python3 - <<'PY' 2>&1 | tee "$OUT/paper_tune.log"
 import json, os, time
-from mjx_quadarm import tuner
+from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.sweep.spec import load
 t0 = time.perf_counter()
 r = tuner.tune(load("sweeps/paper.toml"), "out/paper_tune", progress=False)

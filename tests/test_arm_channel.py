@@ -7,13 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import arm_channel as A
-from mjx_quadarm import controllers as C
-from mjx_quadarm import dynamics as dyn
-from mjx_quadarm import kinematics as kin
-from mjx_quadarm import trajectories as T
-from mjx_quadarm.attitude import desired_rotation
-from mjx_quadarm.params import nominal_params
+from mjx_quadarm.control import arm_channel as A
+from mjx_quadarm.control import laws as C
+from mjx_quadarm.model import dynamics as dyn
+from mjx_quadarm.model import kinematics as kin
+from mjx_quadarm.loop import scenarios as T
+from mjx_quadarm.control.attitude import desired_rotation
+from mjx_quadarm.model.params import nominal_params
 
 MODES = {m: C.mode_index(m) for m in C.SWING_MODES}
 

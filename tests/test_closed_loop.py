@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import controllers as C
-from mjx_quadarm import metrics
-from mjx_quadarm import trajectories as T
-from mjx_quadarm.params import nominal_params
-from mjx_quadarm.plant import Plant
-from mjx_quadarm.rollout import make_rollout, run_batch
+from mjx_quadarm.control import laws as C
+from mjx_quadarm.loop import metrics
+from mjx_quadarm.loop import scenarios as T
+from mjx_quadarm.model.params import nominal_params
+from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.loop.rollout import make_rollout, run_batch
 
 TABLE8_PAIRS = [(m, l) for m in (0.10, 0.24, 0.50) for l in (0.50, 1.15, 2.00)]
 TABLE9_ROWS = [(0.24, 1.15, 3.0), (0.50, 1.15, 3.0), (0.24, 2.00, 3.0), (0.24, 2.00, 5.0), (0.50, 2.00, 3.0),
@@ -59,7 +59,7 @@ def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
     _assert_healthy(TABLE9_ROWS, _batch(tendon_plant, controller, mode, "accel_brake", TABLE9_ROWS))
 
 
-@pytest.mark.slow  # 3.5 min on 2 cores; tests/test_tuning.py checks the tuner's gradient against finite differences
+@pytest.mark.slow  # 3.5 min on 2 cores; tests/test_objective.py checks the tuner's gradient against finite differences
 def test_gradient_of_metric_wrt_gains_is_finite():
     """d(sum of squared tracking error and swing angles) / d(gains) through a 1-s rigid-plant rollout.
 
@@ -94,7 +94,7 @@ def test_forced_divergence_is_marked_and_isolated(tendon_plant):
     sp = T.make_params("figure8")
     roll = make_rollout(tendon_plant, "pd", "none", "figure8", n)
     batch = jax.jit(jax.vmap(lambda g: roll(p, p.vehicle, g, sp)[0]))
-    from mjx_quadarm.rollout import stack_trees, index_tree
+    from mjx_quadarm.loop.rollout import stack_trees, index_tree
 
     mc = jax.device_get(batch(stack_trees([good, bad, good])))
     clean = jax.device_get(batch(stack_trees([good, good, good])))

@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import controllers as C
-from mjx_quadarm import dynamics as dyn
-from mjx_quadarm import kinematics as kin
-from mjx_quadarm import trajectories as T
-from mjx_quadarm.attitude import attitude_errors, desired_rotation
-from mjx_quadarm.params import nominal_params
+from mjx_quadarm.control import laws as C
+from mjx_quadarm.model import dynamics as dyn
+from mjx_quadarm.model import kinematics as kin
+from mjx_quadarm.loop import scenarios as T
+from mjx_quadarm.control.attitude import attitude_errors, desired_rotation
+from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.validation import random_states
 
 
@@ -158,8 +158,8 @@ def test_pd_rejects_swing_modes():
 
 
 def test_allocation_inverse_is_the_inverse():
-    from mjx_quadarm.actuators import allocation_inverse, allocation_matrix
-    from mjx_quadarm.params import nominal_params
+    from mjx_quadarm.plant.actuators import allocation_inverse, allocation_matrix
+    from mjx_quadarm.model.params import nominal_params
 
     act = nominal_params().actuator
     for a in (act, act._replace(arm_length=0.4, km=3e-7)):
@@ -170,8 +170,8 @@ def test_allocation_inverse_is_the_inverse():
 def test_closed_form_tilt_room_equals_a_bisection():
     """The tilt room's closed form returns what 12 halvings of [0, 1] find (a grid of 2^-12), but for
     float32 ties on the boundary (one grid step, at most 0.1 % of the cases)."""
-    from mjx_quadarm import shaping
-    from mjx_quadarm.params import nominal_params
+    from mjx_quadarm.control import shaping
+    from mjx_quadarm.model.params import nominal_params
 
     v = nominal_params().vehicle
     tilt_max = jnp.float32(np.pi / 6)

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import dynamics as dyn
-from mjx_quadarm import estimation as E
-from mjx_quadarm.params import nominal_vehicle
+from mjx_quadarm.model import dynamics as dyn
+from mjx_quadarm.control import estimation as E
+from mjx_quadarm.model.params import nominal_vehicle
 
 
 def test_residual_is_exactly_linear_in_the_payload_mass():

@@ -2,8 +2,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_quadarm import kinematics as kin
-from mjx_quadarm.params import nominal_vehicle
+from mjx_quadarm.model import kinematics as kin
+from mjx_quadarm.model.params import nominal_vehicle
 from mjx_quadarm.validation import random_states
 
 

@@ -2,8 +2,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_quadarm import metrics as M
-from mjx_quadarm.trajectories import STEP_FROM, STEP_TO, Scenario
+from mjx_quadarm.loop import metrics as M
+from mjx_quadarm.loop.scenarios import STEP_FROM, STEP_TO, Scenario
 
 
 def _fold(scenario, ts, qs, p_ref, window, lengths=None, lp=1.0):

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import dynamics as dyn
-from mjx_quadarm.params import nominal_params
+from mjx_quadarm.model import dynamics as dyn
+from mjx_quadarm.model.params import nominal_params
 
 pytestmark = pytest.mark.numbers
 

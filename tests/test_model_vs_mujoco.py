@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import dynamics as dyn
+from mjx_quadarm.model import dynamics as dyn
 from mjx_quadarm import validation as V
-from mjx_quadarm.measurement import measure
-from mjx_quadarm.params import nominal_params
-from mjx_quadarm.plant import Plant
+from mjx_quadarm.plant.measurement import measure
+from mjx_quadarm.model.params import nominal_params
+from mjx_quadarm.plant.mjx_plant import Plant
 
 pytestmark = pytest.mark.numbers  # .ci/run reruns these under --xla_cpu_max_isa=SSE4_2
 

@@ -7,13 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import loop as L
-from mjx_quadarm import trajectories as traj
+from mjx_quadarm.loop import closed_loop as L
+from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm import validation as V
-from mjx_quadarm.measurement import payload_position
-from mjx_quadarm.mjcf import PlantKind, build_mjcf, example_path
-from mjx_quadarm.params import PlantParams, nominal_params
-from mjx_quadarm.plant import TENDON_SOLVER, Plant
+from mjx_quadarm.plant.measurement import payload_position
+from mjx_quadarm.plant.mjcf import PlantKind, build_mjcf, example_path
+from mjx_quadarm.model.params import PlantParams, nominal_params
+from mjx_quadarm.plant.mjx_plant import TENDON_SOLVER, Plant
 from mjx_quadarm.sweep.program import row_inputs
 
 

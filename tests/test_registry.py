@@ -10,7 +10,7 @@ import pytest
 
 from mjx_quadarm import cli
 from mjx_quadarm.sweep import engine, program, spec
-from mjx_quadarm.controllers import LAWS, ControlInfo, Law, pd_control, pd_gains
+from mjx_quadarm.control.laws import LAWS, ControlInfo, Law, pd_control, pd_gains
 
 
 class SoftGains(NamedTuple):

@@ -12,9 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, tuner
+from mjx_quadarm import cli
+from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.sweep import engine, spec, store
-from mjx_quadarm import controllers as C
+from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.control import laws as C
 
 ROOT = Path(__file__).resolve().parents[1]
 # columns that describe how a row was computed, not what it is
@@ -122,13 +124,13 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     quick = spec.load(ROOT / "sweeps" / "quick.toml")
     # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; coupling: 2 speeds x 2 k_coup;
     # brake: 2 x 1 point x 2 seeds
-    assert len(spec.expand(quick)) == spec.n_rows(quick) == 16 + 8 + 4 + 4
+    assert len(expand(quick)) == spec.n_rows(quick) == 16 + 8 + 4 + 4
     paper = spec.load(ROOT / "sweeps" / "paper.toml")
     k = 5
     tuned = 32 * (1 + 9 + 6) + 8 * 25 + 8 * 5  # one tuned/coop row per point and seed in tables 7-9 and both grids
     expected = 32 * (2 + 2 * 3 + (1 + 2 * k) + 9 * (1 + k) + 6 * (1 + 3 * k)) + 8 * 25 * (2 + 2 * 1) + 8 * 5 * k * 2 \
         + tuned
-    rows = spec.expand(paper)
+    rows = expand(paper)
     assert len(rows) == spec.n_rows(paper) == expected
     assert set(rows.loc[rows.controller == "pd", "k_coup"]) == {0.0}
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all() and paper.tune is not None
@@ -241,10 +243,10 @@ def test_other_spec_in_out_is_refused(tmp_path, capsys):
 @pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_path, monkeypatch):
     """Three pd rows in one chunk; the third has destabilizing attitude gains (a test hook)."""
-    from mjx_quadarm.single import run
+    from mjx_quadarm.one_run import run
 
     s = spec.parse(BASE.replace("m_p = [0.24]", "m_p = [0.24, 0.50]"))
-    rows = spec.expand(s)
+    rows = expand(s)
     bad = rows.iloc[[1]].assign(row=2, k_coup=0.5)  # pd ignores k_coup: it marks the sabotaged row
     rows = pd.concat([rows, bad], ignore_index=True)
     real = C.default_gains

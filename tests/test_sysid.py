@@ -6,7 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, sysid
+from mjx_quadarm import cli
+from mjx_quadarm.model.params import to_vector
+from mjx_quadarm.sysid import identification as sysid
+from mjx_quadarm.sysid.pipeline import identify
+from mjx_quadarm.sysid.spec import parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,7 +50,7 @@ def test_two_null_directions_change_no_equation_and_eleven_combinations_are_iden
     import jax
     import jax.numpy as jnp
 
-    from mjx_quadarm.params import nominal_vehicle
+    from mjx_quadarm.model.params import nominal_vehicle
 
     v = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), nominal_vehicle())
     rng = np.random.default_rng(3)
@@ -60,7 +64,7 @@ def test_two_null_directions_change_no_equation_and_eleven_combinations_are_iden
     C_null = sysid.combination_matrix(sysid.NULL_DIRECTIONS)
     for d in C_null:
         assert np.linalg.norm(A @ d) <= 1e-12 * np.linalg.norm(A) * np.linalg.norm(d)
-    xi = np.asarray(sysid.to_vector(v))
+    xi = np.asarray(to_vector(v))
     s = np.linalg.svd((A[:, sysid.ACTUATED] * xi).reshape(-1, 13), compute_uv=False)
     assert s[10] > 1e-8 * s[0] and s[11] < 1e-12 * s[0], s / s[0]  # exactly two null directions
     C_base = sysid.combination_matrix([c for _, c in sysid.BASE_PARAMS])
@@ -76,9 +80,9 @@ def test_sysid_recovers_perturbed_parameters_on_noise_free_data_and_hybrid_beats
     validation correlation is at least the theory's (the spec's defaults)."""
     # noise-free data are weighed by their (small) residuals: eq. 38 as feasible GLS (docs/sysid.md)
     text = flights_spec.split("[montecarlo.noise]")[0].replace('weighting = "force"', 'weighting = "residual"')
-    clean = sysid.parse_spec(text)
+    clean = parse_spec(text)
     assert (clean.integrator, clean.weighting, clean.reg_lambda) == ("RK4", "residual", 0.01)
-    params, summary, _, base = sysid.identify(clean)
+    params, summary, _, base = identify(clean)
     masses = params[params["parameter"].isin(["m0", "m1", "m2", "mp"])]
     assert masses["error_prior_pct"].abs().max() > 1.0  # the truth really is away from the prior
     assert masses["error_identified_pct"].abs().max() <= 1.0, masses
@@ -89,8 +93,8 @@ def test_sysid_recovers_perturbed_parameters_on_noise_free_data_and_hybrid_beats
     # on the flight's data the null directions carry no information, every base direction some
     assert (summary["null_information_max"] < 1e-6 * summary["weakest_base_information"]).all()
     assert summary["physical_identified"].all()
-    noisy = sysid.parse_spec(flights_spec)
-    _, summary_n, per_dof, _ = sysid.identify(noisy)
+    noisy = parse_spec(flights_spec)
+    _, summary_n, per_dof, _ = identify(noisy)
     assert np.all(np.isfinite(summary_n[["corr_theory", "corr_data", "corr_hybrid", "alpha"]].to_numpy()))
     assert (summary_n["corr_hybrid"] >= summary_n["corr_theory"]).all(), summary_n
     assert len(per_dof) == 2 * 10

@@ -6,9 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_quadarm import cli, io
+from mjx_quadarm import cli
+from mjx_quadarm.control import gains_file
 from mjx_quadarm.sweep import engine, spec, store
-from mjx_quadarm import controllers as C
+from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.control import laws as C
 
 ROOT = Path(__file__).resolve().parents[1]
 NON_RESULT = set(store.EXCLUDE_FROM_EQUALITY) | {"chunk", "config_hash", "row", "controller"}
@@ -61,8 +63,8 @@ def _write(tmp_path, text, name="s.toml"):
 # ---------------------------------------------------------------------------------------------- gains files
 def test_gains_file_round_trip(tmp_path):
     g = C.mcg_gains(0.7)._replace(kp_pos=np.array([3.5, 2.5, 6.0]))
-    io.write_gains(tmp_path / "g.toml", g, "arm", {"steps": 3, "note": "x"})
-    back, mode = io.read_gains(tmp_path / "g.toml")
+    gains_file.write_gains(tmp_path / "g.toml", g, "arm", {"steps": 3, "note": "x"})
+    back, mode = gains_file.read_gains(tmp_path / "g.toml")
     assert mode == "arm"
     for a, b in zip(back, g):
         np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float))
@@ -78,10 +80,10 @@ def test_gains_file_round_trip(tmp_path):
     (lambda t: t + "kp_foo = 1.0\n", "gains"),
 ])
 def test_bad_gains_file_names_the_field(tmp_path, edit, field):
-    p = io.write_gains(tmp_path / "g.toml", C.mcg_gains(0.7), "coop")
+    p = gains_file.write_gains(tmp_path / "g.toml", C.mcg_gains(0.7), "coop")
     p.write_text(edit(p.read_text()))
     with pytest.raises(ValueError, match=field.replace("[", r"\[")):
-        io.read_gains(p)
+        gains_file.read_gains(p)
 
 
 # ---------------------------------------------------------------------------------------------- specs
@@ -89,7 +91,7 @@ def test_tune_section_defaults_and_hash():
     s = spec.parse(SPEC + TUNE)
     assert s.tune.plant.value == "rigid" and s.tune.n_windows == 2 and s.tune.base_seed == 1
     assert s.tune.weights == (10.0, 1.0, 0.0, 100.0)
-    rows = spec.expand(s)
+    rows = expand(s)
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all()  # known only once tuned
     other = spec.parse(SPEC + TUNE.replace("steps = 2", "steps = 3"))
     assert store.spec_hash(s) != store.spec_hash(other)
@@ -124,7 +126,7 @@ def test_run_tuned_needs_a_gains_file_and_pd_refuses_one(tmp_path, capsys):
     base = ["run", "--scenario", "figure8", "--mass", "0.24", "--length", "1.15", "--out", str(tmp_path / "r")]
     assert cli.main(base + ["--controller", "tuned"]) == 2
     assert "gains:" in capsys.readouterr().err
-    p = io.write_gains(tmp_path / "g.toml", C.mcg_gains(), "coop")
+    p = gains_file.write_gains(tmp_path / "g.toml", C.mcg_gains(), "coop")
     assert cli.main(base + ["--controller", "pd", "--gains", str(p)]) == 2
     assert "gains:" in capsys.readouterr().err
 
@@ -134,7 +136,7 @@ def test_run_tuned_needs_a_gains_file_and_pd_refuses_one(tmp_path, capsys):
 def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     """The `tuned` variant is the mcg law with the file's gains: Table 4's give the mcg rows bit for bit;
     other gains give other rows, and the rows carry the file's k_coup."""
-    io.write_gains(tmp_path / "t4.toml", C.mcg_gains(1.0), "coop")
+    gains_file.write_gains(tmp_path / "t4.toml", C.mcg_gains(1.0), "coop")
     s = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "t4.toml"')))
     rows = engine.sweep(s, tmp_path / "a", progress=False).rows
     m, t = rows[rows.controller == "mcg"], rows[rows.controller == "tuned"]
@@ -142,7 +144,7 @@ def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     cols = [c for c in rows.columns if c not in NON_RESULT]
     pd.testing.assert_frame_equal(m[cols].reset_index(drop=True), t[cols].reset_index(drop=True))
 
-    io.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
+    gains_file.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
     s2 = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'), "s2.toml"))
     assert store.spec_hash(s2) != store.spec_hash(s)  # the gains are part of the config
     t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
@@ -168,9 +170,9 @@ def test_quadarm_tune_end_to_end_and_reuse(tmp_path, capsys):
     report = (out / "TUNING.md").read_text()
     assert "Time per optimizer step" in report and "The front" in report and "Held-out" in report
     assert (out / "tuning" / "pareto.png").exists()
-    gains, mode = io.read_gains(out / "tuning" / "gains.toml")
-    from mjx_quadarm.tuning import violations
-    from mjx_quadarm.params import nominal_vehicle
+    gains, mode = gains_file.read_gains(out / "tuning" / "gains.toml")
+    from mjx_quadarm.tune.objective import violations
+    from mjx_quadarm.model.params import nominal_vehicle
 
     assert mode == "coop" and all(v <= 1e-6 for v in violations(gains, nominal_vehicle()).values())
     stamp = (out / "tuning" / "tune.json").stat().st_mtime_ns
@@ -192,14 +194,15 @@ def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_pat
     """A chunk file can exist and still be bad: the store's check (not the file's existence) says the
     chunk is missing, so the sweep tunes first (its rows need the tuned gains); a finished tuning
     under out/tuning is loaded whenever it is there."""
-    from mjx_quadarm import commands, tuner
+    from mjx_quadarm import commands
+    from mjx_quadarm.tune import run as tuner
     from mjx_quadarm.sweep.plan import plan_chunks
 
     s = spec.load(_write(tmp_path, SPEC + TUNE))
     out = tmp_path / "out"
     store.check_out_for(s, out)  # the manifest, as a first sweep writes it
     (out / "rows").mkdir(parents=True)
-    for c in plan_chunks(spec.expand(s), s.chunk_size):
+    for c in plan_chunks(expand(s), s.chunk_size):
         store.chunk_path(out, c.index).write_bytes(b"")  # present, not valid
     tuned, swept = [], []
     monkeypatch.setattr(tuner, "tune", lambda sp, o, progress: tuned.append(o) or type("R", (), {"gains": "G"}))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mjx_quadarm import versions
+from mjx_quadarm.plant import versions
 
 
 def test_installed_mujoco_packages_are_one_release():
@@ -74,8 +74,8 @@ def test_quadarm_exits_2_on_a_mismatched_pair(argv, tmp_path):
 def test_package_import_of_mjx_refuses_a_mismatched_pair():
     code = ("from importlib import metadata\nreal = metadata.version\n"
             "metadata.version = lambda n: '3.17.0' if n == 'mujoco-mjx' else real(n)\n"
-            "from mjx_quadarm.versions import MujocoPairError\n"
-            "try:\n    import mjx_quadarm.plant\nexcept MujocoPairError as e:\n    print('refused:', e)\n")
+            "from mjx_quadarm.plant.versions import MujocoPairError\n"
+            "try:\n    import mjx_quadarm.plant.mjx_plant\nexcept MujocoPairError as e:\n    print('refused:', e)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("refused: mujoco ") and "pip install mujoco-mjx==" in r.stdout

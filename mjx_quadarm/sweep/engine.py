@@ -27,13 +27,13 @@ import jax
 import pandas as pd
 from tqdm import tqdm
 
-from .. import interrupt
-from ..errors import SpecError
-from . import program as P
-from .plan import Chunk, plan_chunks
-from .spec import SweepSpec, load
-from .store import (check_out_for, chunk_path, finished_chunks, load_rows, lock, provenance,
-                    remove_stale_temporaries, spec_hash, write_chunk)
+from mjx_quadarm.core import interrupt
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.sweep import program as P
+from mjx_quadarm.sweep.plan import Chunk, plan_chunks
+from mjx_quadarm.sweep.spec import SweepSpec, load
+from mjx_quadarm.sweep.store import (check_out_for, chunk_path, finished_chunks, load_rows, lock, provenance,
+                                     remove_stale_temporaries, spec_hash, write_chunk)
 
 
 class SweepResult(NamedTuple):

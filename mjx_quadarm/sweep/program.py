@@ -25,18 +25,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import estimation, interrupt
-from .. import metrics
-from .. import montecarlo as mcarlo
-from .. import trajectories as traj
-from ..controllers import LAWS, gains_by_law, law_of, mode_index
-from ..errors import SpecError
-from ..io import true_param_columns
-from ..loop import Carry, Extras, Loop, Row
-from ..numerics import float_dtype, precise
-from ..params import PlantParams, nominal_params, scale_vehicle
-from ..plant import Plant
-from ..rollout import index_tree
+from mjx_quadarm.control import estimation
+from mjx_quadarm.control.laws import LAWS, gains_by_law, law_of, mode_index
+from mjx_quadarm.core import interrupt
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.core.numerics import float_dtype, precise
+from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
+from mjx_quadarm.loop.closed_loop import Carry, Extras, Loop, Row
+from mjx_quadarm.loop.columns import true_param_columns
+from mjx_quadarm.loop.rollout import index_tree
+from mjx_quadarm.model.params import PlantParams, nominal_params, scale_vehicle
+from mjx_quadarm.plant.mjx_plant import Plant
 
 SEGMENT_STEPS = 1000  # steps per program call (1 s at 1 kHz)
 

@@ -29,27 +29,28 @@ is raised as ``SpecError`` (a ``ValueError``).
 from __future__ import annotations
 
 import itertools
-import math
 import tomllib
-
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .. import trajectories as traj
-from ..controllers import VARIANTS, SwingMode, controller_names, law_of
-from ..errors import SpecError
-from ..estimation import ACCELERATIONS
-from ..mjcf import PlantKind
-from ..montecarlo import Gust, Perturbation, SensorNoise
-from ..params import nominal_params
+from mjx_quadarm.control.estimation import ACCELERATIONS
+from mjx_quadarm.control.gains_file import read_gains
+from mjx_quadarm.control.laws import SwingMode, VARIANTS, controller_names, law_of
+from mjx_quadarm.core import spec_fields as F
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.core.spec_fields import read_spec_text
+from mjx_quadarm.loop import scenarios as traj
+from mjx_quadarm.loop.montecarlo import Gust, Perturbation, SensorNoise
+from mjx_quadarm.model import limits
+from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.sweep import tune_spec
+from mjx_quadarm.sweep.tune_spec import TuneSpec
+from mjx_quadarm.sysid.pipeline import load_models
 
 ESTIMATORS = ("none", "rls")
 MODELS = ("nominal", "identified", "hybrid")
-MAX_ROWS = 5_000_000  # the expanded row table itself must fit in host memory
-L_P_MAX = 5.0  # [m] longest cable a spec or run may ask for (the paper's grid: 0.5-2.0 m)
-MAX_SEED = 2**31 - 1  # seeds and base seeds are int32 leaves of the batch (no aliasing)
 
 
 @dataclass(frozen=True)
@@ -64,67 +65,6 @@ class Experiment:
     estimator: str = "none"  # "rls": payload-mass RLS in the loop of the mcg-law rows (pd rows keep "none")
     model: str = "nominal"  # the controllers' model: nominal | identified | hybrid (needs sweep.sysid)
     estimator_acceleration: str = "rates"  # the RLS's q_ddot: rate differences | position second differences
-
-
-@dataclass(frozen=True)
-class TrainSet:
-    """Training rollouts of ``[[tune.train]]``: one scenario, its (m_p [kg], l_p [m], speed [m/s]) points."""
-
-    scenario: traj.Scenario
-    points: tuple[tuple[float, float, float], ...]
-
-
-@dataclass(frozen=True)
-class TuneSpec:
-    """The ``[tune]`` section: what ``quadarm tune`` (and a sweep with this section) optimizes.
-
-    The mcg law with swing ``mode`` is trained on ``plant`` (rigid by default: smooth, reverse-mode
-    differentiable) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
-    sensor noise, no gust; keys from ``base_seed``, distinct from the sweep's). Each rollout flies
-    the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
-    [s] to ``horizon_s``. ``gradient``: ``reverse`` runs all windows of all vehicles side by side
-    from the states of a forward reference rollout, re-anchored every ``reanchor_every`` steps
-    (``parallel_time``); ``forward`` differentiates the whole span exactly (``jax.jacfwd``).
-    ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
-    ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
-    ``front``: swing weights, one tuning each (``weightings``), the best on validation kept.
-    """
-
-    mode: SwingMode
-    plant: PlantKind
-    steps: int
-    learning_rate: float
-    clip_norm: float
-    start_s: float
-    horizon_s: float
-    window_s: float
-    seeds: tuple[int, ...]
-    base_seed: int
-    init_k_coup: float
-    weights: tuple[float, float, float, float]  # tuning.LossWeights: tracking, swing, effort, domain
-    train: tuple[TrainSet, ...]
-    gradient: str = "reverse"  # reverse: parallel-time truncated windows; forward: jacfwd over the whole span
-    reanchor_every: int = 5  # optimizer steps between forward reference rollouts (reverse mode)
-    front: tuple[float, ...] = ()  # swing weights of a Pareto front (the other weights as ``weights``)
-
-    @property
-    def weightings(self) -> tuple[tuple[float, float, float, float], ...]:
-        """The loss weightings tuned: ``weights``, or one per ``front`` swing weight."""
-        if not self.front:
-            return (tuple(self.weights),)
-        return tuple((self.weights[0], w, self.weights[2], self.weights[3]) for w in self.front)
-
-    @property
-    def n_windows(self) -> int:
-        return int(round((self.horizon_s - self.start_s) / self.window_s))
-
-    def normalized(self) -> dict:
-        return {"mode": self.mode.value, "plant": self.plant.value, "steps": self.steps,
-                "learning_rate": self.learning_rate, "clip_norm": self.clip_norm, "start_s": self.start_s,
-                "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
-                "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
-                "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train],
-                "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front)}
 
 
 @dataclass(frozen=True)
@@ -185,76 +125,8 @@ def _has_coupling(controller: str, mode: SwingMode) -> bool:
     return controller not in VARIANTS and mode is not SwingMode.NONE
 
 
-def _keys(table: dict, path: str, allowed: set[str]):
-    for k in table:
-        if k not in allowed:
-            raise SpecError(f"{path}.{k}: unknown key (known: {', '.join(sorted(allowed))})")
-
-
-def _number(x, path: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise SpecError(f"{path}: must be a number, got {x!r}")
-    if not math.isfinite(x):
-        raise SpecError(f"{path}: must be finite, got {x!r}")
-    return float(x)
-
-
-def _int(x, path: str, lo: int = 0) -> int:
-    if isinstance(x, bool) or not isinstance(x, int):
-        raise SpecError(f"{path}: must be an integer, got {x!r}")
-    if x < lo:
-        raise SpecError(f"{path}: must be at least {lo}, got {x}")
-    return x
-
-
-def _list(x, path: str, item, allow_scalar=True) -> list:
-    if not isinstance(x, list):
-        if allow_scalar:
-            x = [x]
-        else:
-            raise SpecError(f"{path}: must be a list, got {x!r}")
-    if not x:
-        raise SpecError(f"{path}: empty grid")
-    vals = [item(v, f"{path}[{i}]") for i, v in enumerate(x)]
-    seen = set()
-    for i, v in enumerate(vals):
-        key = tuple(v) if isinstance(v, list) else v
-        if key in seen:
-            raise SpecError(f"{path}[{i}]: duplicate value {x[i]!r} (each grid value would run twice)")
-        seen.add(key)
-    return vals
-
-
-def _mass(x, path):
-    m = _number(x, path)
-    if m <= 0:
-        raise SpecError(f"{path}: payload mass must be positive, got {m} kg")
-    v, a = nominal_params(m)
-    mg = v.m_total * v.g
-    f_hi = min(a.thrust_max_ratio * mg, a.thrust_cap, 4 * a.kf * a.omega_max**2)  # params.thrust_bounds, in floats
-    if mg >= f_hi:
-        raise SpecError(f"{path}: a {m} kg payload is too heavy to hover with at most {f_hi:.1f} N of thrust")
-    return m
-
-
-def _length(x, path):
-    v = _number(x, path)
-    if v <= 0:
-        raise SpecError(f"{path}: cable length must be positive, got {v} m")
-    if v > L_P_MAX:
-        raise SpecError(f"{path}: cable length {v:g} m is longer than the {L_P_MAX:g} m the model is meant for")
-    return v
-
-
-def _speed(x, path):
-    v = _number(x, path)
-    if v <= 0:
-        raise SpecError(f"{path}: speed must be positive, got {v} m/s")
-    return v
-
-
 def _k_coup(x, path):
-    v = _number(x, path)
+    v = F.number(x, path)
     if not 0.0 <= v <= 1.0:
         raise SpecError(f"{path}: k_coup must be in [0, 1], got {v}")
     return v
@@ -279,38 +151,6 @@ def _controller(x, path):
     return name, m
 
 
-def _seeds(x, path) -> tuple[int, ...]:
-    if isinstance(x, list):
-        if not x:
-            raise SpecError(f"{path}: empty list of seeds")
-        seeds = tuple(_int(s, f"{path}[{i}]") for i, s in enumerate(x))
-        if max(seeds) > MAX_SEED:
-            raise SpecError(f"{path}: seeds must be at most {MAX_SEED}, got {max(seeds)}")
-        if len(set(seeds)) != len(seeds):
-            raise SpecError(f"{path}: seeds repeat")
-        return seeds
-    n = _int(x, path)
-    if n < 1:
-        raise SpecError(f"{path}: the number of seeds must be at least 1, got {n}")
-    if n > MAX_ROWS:  # before building the tuple
-        raise SpecError(f"{path}: {n:,} seeds exceed the {MAX_ROWS:,} rollouts one sweep may hold in memory")
-    return tuple(range(n))
-
-
-def _base_seed(x, path) -> int:
-    v = _int(x, path)
-    if v > MAX_SEED:
-        raise SpecError(f"{path}: must be at most {MAX_SEED} (an int32 key), got {v}")
-    return v
-
-
-def _nonneg(x, path):
-    v = _number(x, path)
-    if v < 0:
-        raise SpecError(f"{path}: must be >= 0, got {v}")
-    return v
-
-
 def _acceleration(x, path: str) -> str:
     if x not in ACCELERATIONS:
         raise SpecError(f"{path}: unknown acceleration {x!r}; choose from {', '.join(ACCELERATIONS)}")
@@ -320,7 +160,7 @@ def _acceleration(x, path: str) -> str:
 def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "rates") -> Experiment:
     allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s",
                "estimator", "model", "estimator_acceleration"}
-    _keys(t, path, allowed)
+    F.check_keys(t, path, allowed)
     for req in ("scenario", "controllers"):
         if req not in t:
             raise SpecError(f"{path}.{req}: missing")
@@ -329,7 +169,7 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
     except ValueError:
         raise SpecError(f"{path}.scenario: unknown scenario {t['scenario']!r}; choose from "
                         f"{', '.join(s.value for s in traj.Scenario)}") from None
-    controllers = tuple(_list(t["controllers"], f"{path}.controllers", _controller))
+    controllers = tuple(F.grid(t["controllers"], f"{path}.controllers", _controller))
     if len(set(controllers)) != len(controllers):
         raise SpecError(f"{path}.controllers: a controller repeats")
     if "points" in t:
@@ -337,26 +177,26 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
             if k in t:
                 raise SpecError(f"{path}.{k}: give either points or the m_p, l_p, speed grids, not both")
 
-        points = _points(t["points"], f"{path}.points")
+        points = limits.points(t["points"], f"{path}.points")
     else:
-        masses = _list(t.get("m_p", [0.24]), f"{path}.m_p", _mass)
-        lengths = _list(t.get("l_p", [1.15]), f"{path}.l_p", _length)
+        masses = F.grid(t.get("m_p", [0.24]), f"{path}.m_p", limits.payload_mass)
+        lengths = F.grid(t.get("l_p", [1.15]), f"{path}.l_p", limits.cable_length)
         if "speed" in t:
             if scenario is traj.Scenario.STEP:
                 raise SpecError(f"{path}.speed: the step scenario has no speed")
-            speeds = _list(t["speed"], f"{path}.speed", _speed)
+            speeds = F.grid(t["speed"], f"{path}.speed", limits.speed)
         else:
             speeds = [traj.default_speed(scenario)]
-        if len(masses) * len(lengths) * len(speeds) > MAX_ROWS:  # before building the grid
-            raise SpecError(f"experiment: the grid expands to more than the {MAX_ROWS:,} rollouts one sweep may hold "
+        if len(masses) * len(lengths) * len(speeds) > F.MAX_ROWS:  # before building the grid
+            raise SpecError(f"experiment: the grid expands to more than the {F.MAX_ROWS:,} rollouts one sweep may hold "
                             f"in memory ({path}: {len(masses)} x {len(lengths)} x {len(speeds)} points); split it "
                             f"into several specs")
         points = tuple(itertools.product(masses, lengths, speeds))
-    k_coup = tuple(_list(t.get("k_coup", [1.0]), f"{path}.k_coup", _k_coup))
-    seeds = _seeds(t["seeds"], f"{path}.seeds") if "seeds" in t else default_seeds
+    k_coup = tuple(F.grid(t.get("k_coup", [1.0]), f"{path}.k_coup", _k_coup))
+    seeds = F.seeds(t["seeds"], f"{path}.seeds") if "seeds" in t else default_seeds
     horizon = None
     if "horizon_s" in t:
-        horizon = _number(t["horizon_s"], f"{path}.horizon_s")
+        horizon = F.number(t["horizon_s"], f"{path}.horizon_s")
         for v in sorted({p[2] for p in points}):
             t0, t1 = (float(x) for x in traj.window(scenario, traj.make_params(scenario, v)))
             if horizon <= t0:
@@ -375,87 +215,6 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
                       acc)
 
 
-def _points(x, path):
-    def point(p, pp):
-        if not isinstance(p, list) or len(p) != 3:
-            raise SpecError(f"{pp}: a point is [m_p, l_p, speed], got {p!r}")
-        return _mass(p[0], f"{pp}.m_p"), _length(p[1], f"{pp}.l_p"), _speed(p[2], f"{pp}.speed")
-
-    return tuple(_list(x, path, point, allow_scalar=False))
-
-
-TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
-                 "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
-                 "gradient": "reverse", "reanchor_every": 5, "front": []}
-GRADIENTS = ("reverse", "forward")
-
-
-def _tune(t, sweep_base_seed: int) -> TuneSpec:
-    from ..tuning import LossWeights
-
-    if not isinstance(t, dict):
-        raise SpecError("tune: must be a table [tune]")
-    _keys(t, "tune", set(TUNE_DEFAULTS) | {"base_seed", "weights", "train"})
-    g = {**TUNE_DEFAULTS, **t}
-    try:
-        mode = SwingMode(g["mode"])
-    except ValueError:
-        raise SpecError(f"tune.mode: unknown swing mode {g['mode']!r}; choose from none, arm, uav, coop") from None
-    try:
-        plant = PlantKind(g["plant"])
-    except ValueError:
-        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from rigid, tendon") from None
-    steps = _int(g["steps"], "tune.steps", 1)
-    lr, clip = _number(g["learning_rate"], "tune.learning_rate"), _number(g["clip_norm"], "tune.clip_norm")
-    for name, v in (("learning_rate", lr), ("clip_norm", clip)):
-        if v <= 0:
-            raise SpecError(f"tune.{name}: must be positive, got {v}")
-    start, horizon, window = (_nonneg(g[k], f"tune.{k}") for k in ("start_s", "horizon_s", "window_s"))
-    if window <= 0:
-        raise SpecError(f"tune.window_s: must be positive, got {window}")
-    if horizon <= start:
-        raise SpecError(f"tune.horizon_s: {horizon} s must come after tune.start_s = {start} s")
-    n = (horizon - start) / window
-    if abs(n - round(n)) > 1e-6:
-        raise SpecError(f"tune.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
-    k0 = _number(g["init_k_coup"], "tune.init_k_coup")
-    if not 0.0 < k0 < 1.0:
-        raise SpecError(f"tune.init_k_coup: must be strictly inside (0, 1), got {k0}")
-    w = g.get("weights", {})
-    if not isinstance(w, dict):
-        raise SpecError("tune.weights: must be a table [tune.weights]")
-    _keys(w, "tune.weights", set(LossWeights._fields))
-    weights = tuple(_nonneg(w.get(k, d), f"tune.weights.{k}") for k, d in LossWeights()._asdict().items())
-    if not any(weights[:3]):
-        raise SpecError("tune.weights: tracking, swing and effort are all zero; nothing to tune for")
-    train = g.get("train")
-    if not train or not isinstance(train, list):
-        raise SpecError("tune.train: give at least one [[tune.train]] table (scenario and points)")
-    sets = []
-    for i, tr in enumerate(train):
-        path = f"tune.train[{i}]"
-        if not isinstance(tr, dict):
-            raise SpecError(f"{path}: must be a table")
-        _keys(tr, path, {"scenario", "points"})
-        try:
-            scen = traj.Scenario(tr.get("scenario"))
-        except ValueError:
-            raise SpecError(f"{path}.scenario: unknown scenario {tr.get('scenario')!r}; choose from "
-                            f"{', '.join(s.value for s in traj.Scenario)}") from None
-        if "points" not in tr:
-            raise SpecError(f"{path}.points: missing")
-        sets.append(TrainSet(scen, _points(tr["points"], f"{path}.points")))
-    if g["gradient"] not in GRADIENTS:
-        raise SpecError(f"tune.gradient: unknown {g['gradient']!r}; choose from {', '.join(GRADIENTS)}")
-    every = _int(g["reanchor_every"], "tune.reanchor_every", 1)
-    if not isinstance(g["front"], list):
-        raise SpecError("tune.front: must be a list of swing weights, e.g. [0.3, 1, 3, 10, 30]")
-    front = tuple(_nonneg(x, "tune.front") for x in g["front"])
-    return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, _seeds(g["seeds"], "tune.seeds"),
-                    _base_seed(t.get("base_seed", (sweep_base_seed + 1) % (MAX_SEED + 1)), "tune.base_seed"), k0,
-                    weights, tuple(sets), g["gradient"], every, front)
-
-
 def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
     """``sweep.sysid``: the identified models, checked against the sweep's Monte-Carlo vehicles."""
     users = [e for e in experiments if e.model != "nominal"]
@@ -469,8 +228,6 @@ def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
     folder = Path(sw["sysid"])
     if not folder.is_absolute() and source != "<string>":
         folder = Path(source).parent / folder
-    from ..sysid import load_models
-
     try:
         models = load_models(folder)
     except ValueError as e:
@@ -498,42 +255,42 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
-    _keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator"})
+    F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator"})
     est_doc = doc.get("estimator", {})
     if not isinstance(est_doc, dict):
         raise SpecError("estimator: must be a table [estimator]")
-    _keys(est_doc, "estimator", {"acceleration"})
+    F.check_keys(est_doc, "estimator", {"acceleration"})
     default_acc = _acceleration(est_doc.get("acceleration", "rates"), "estimator.acceleration")
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         raise SpecError("sweep: must be a table [sweep]")
-    _keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
+    F.check_keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
                         "solver_iterations", "ls_iterations", "gains", "sysid"})
     try:
         plant = PlantKind(sw.get("plant", "tendon"))
     except ValueError:
         raise SpecError(f"sweep.plant: unknown plant {sw.get('plant')!r}; choose from tendon, rigid") from None
-    seeds = _seeds(sw.get("seeds", 1), "sweep.seeds")
-    chunk = _int(sw.get("chunk_size", 4096), "sweep.chunk_size", 1)
-    budget = _nonneg(sw.get("memory_budget_mb", 0), "sweep.memory_budget_mb")
-    iters = {k: (_int(sw[k], f"sweep.{k}", 1) if k in sw else None) for k in ("solver_iterations", "ls_iterations")}
+    seeds = F.seeds(sw.get("seeds", 1), "sweep.seeds")
+    chunk = F.integer(sw.get("chunk_size", 4096), "sweep.chunk_size", 1)
+    budget = F.nonneg(sw.get("memory_budget_mb", 0), "sweep.memory_budget_mb")
+    iters = {k: (F.integer(sw[k], f"sweep.{k}", 1) if k in sw else None) for k in ("solver_iterations", "ls_iterations")}
 
     mc = doc.get("montecarlo", {})
-    _keys(mc, "montecarlo", set(Perturbation._fields) | {"noise", "gust"})
-    pert = Perturbation(**{k: _nonneg(mc.get(k, d), f"montecarlo.{k}") for k, d in Perturbation()._asdict().items()})
+    F.check_keys(mc, "montecarlo", set(Perturbation._fields) | {"noise", "gust"})
+    pert = Perturbation(**{k: F.nonneg(mc.get(k, d), f"montecarlo.{k}") for k, d in Perturbation()._asdict().items()})
     for k, v in pert._asdict().items():
         if v >= 1 / 3:
             raise SpecError(f"montecarlo.{k}: must be below 1/3 (draws are truncated at 3 sigma), got {v}")
     nz = mc.get("noise", {})
-    _keys(nz, "montecarlo.noise", set(SensorNoise._fields))
-    noise = SensorNoise(**{k: _nonneg(nz.get(k, 0.0), f"montecarlo.noise.{k}") for k in SensorNoise._fields})
+    F.check_keys(nz, "montecarlo.noise", set(SensorNoise._fields))
+    noise = SensorNoise(**{k: F.nonneg(nz.get(k, 0.0), f"montecarlo.noise.{k}") for k in SensorNoise._fields})
     gt = mc.get("gust", {})
-    _keys(gt, "montecarlo.gust", {"force_n", "duration_s", "start_s"})
-    force = _nonneg(gt.get("force_n", 0.0), "montecarlo.gust.force_n")
-    duration = _number(gt.get("duration_s", 2.0), "montecarlo.gust.duration_s")
+    F.check_keys(gt, "montecarlo.gust", {"force_n", "duration_s", "start_s"})
+    force = F.nonneg(gt.get("force_n", 0.0), "montecarlo.gust.force_n")
+    duration = F.number(gt.get("duration_s", 2.0), "montecarlo.gust.duration_s")
     if duration <= 0:
         raise SpecError(f"montecarlo.gust.duration_s: must be positive, got {duration}")
-    start = _list(gt.get("start_s", [4.0, 10.0]), "montecarlo.gust.start_s", _nonneg, allow_scalar=False)
+    start = F.grid(gt.get("start_s", [4.0, 10.0]), "montecarlo.gust.start_s", F.nonneg, allow_scalar=False)
     if len(start) != 2 or start[1] < start[0]:
         raise SpecError(f"montecarlo.gust.start_s: must be [earliest, latest] start [s], got {start}")
     gust = Gust(force, duration, start[0], start[1])
@@ -555,8 +312,8 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
             raise SpecError(f"{path}.name: two experiments are named {name!r}")
         names.add(name)
         experiments.append(_experiment({**t, "name": name}, path, seeds, default_acc))
-    base_seed = _base_seed(sw.get("base_seed", 0), "sweep.base_seed")
-    tune = _tune(doc["tune"], base_seed) if "tune" in doc else None
+    base_seed = F.base_seed(sw.get("base_seed", 0), "sweep.base_seed")
+    tune = tune_spec.parse(doc["tune"], base_seed) if "tune" in doc else None
     gains_path, tuned_gains = None, None
     if "gains" in sw:
         if tune is not None:
@@ -566,8 +323,6 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         gp = Path(sw["gains"])
         if not gp.is_absolute() and source != "<string>":
             gp = Path(source).parent / gp
-        from ..io import read_gains
-
         try:
             tuned_gains, _ = read_gains(gp, "sweep.gains")
         except ValueError as e:
@@ -582,20 +337,10 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
                         f"(a gains TOML from quadarm tune)")
     n = n_rows(spec)
-    if n > MAX_ROWS:
-        raise SpecError(f"experiment: the grid expands to {n:,} rollouts, more than the {MAX_ROWS:,} one sweep may "
+    if n > F.MAX_ROWS:
+        raise SpecError(f"experiment: the grid expands to {n:,} rollouts, more than the {F.MAX_ROWS:,} one sweep may "
                         f"hold in memory; split it into several specs")
     return spec
-
-
-def read_spec_text(path: str | Path) -> str:
-    """The text of a spec file; ``SpecError`` in one line if it cannot be read."""
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except OSError as e:
-        raise SpecError(f"spec: cannot read {path}: {e.strerror}") from None
-    except UnicodeDecodeError as e:
-        raise SpecError(f"spec: {path} is not UTF-8 text (byte {e.start}); TOML files are UTF-8") from None
 
 
 def load(path: str | Path) -> SweepSpec:
@@ -606,7 +351,7 @@ def load(path: str | Path) -> SweepSpec:
 TUNED_K = -1.0  # placeholder k_coup of ``tuned`` rows until the tuned gains are known (``expand`` fills it)
 
 
-def _rows_of(e: Experiment):
+def rows_of(e: Experiment):
     for c, m in e.controllers:
         ks = e.k_coup if _has_coupling(c, m) else (TUNED_K, ) if c in VARIANTS else (0.0,)
         for (mp, lp, v), k, s in itertools.product(e.points, ks, e.seeds):
@@ -619,32 +364,3 @@ def n_rows(spec: SweepSpec) -> int:
         for c, m in e.controllers:
             total += len(e.points) * (len(e.k_coup) if _has_coupling(c, m) else 1) * len(e.seeds)
     return total
-
-
-def expand(spec: SweepSpec, dt: float = 1e-3):
-    """One row per rollout (a DataFrame), in spec order, with its structural group and horizon."""
-    import pandas as pd
-
-    from ..rollout import n_steps_for
-
-    rows = []
-    for e in spec.experiments:
-        for c, m, mp, lp, v, k, s in _rows_of(e):
-            if k == TUNED_K:  # the tuned gains carry their own k_coup; NaN until they exist
-                k = float(spec.tuned_gains.k_coup) if spec.tuned_gains is not None else float("nan")
-            sp = traj.make_params(e.scenario, v)
-            t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
-            if e.horizon_s is not None:
-                t1 = min(t1, e.horizon_s)
-            est = e.estimator if law_of(c).estimator else "none"
-            rows.append({"experiment": e.name, "scenario": e.scenario.value, "controller": c, "mode": m.value,
-                         "k_coup": k, "m_p": mp, "l_p": lp, "speed": float(sp.speed), "accel": float(sp.accel),
-                         "seed": s, "model": e.model, "estimator": est,
-                         "rls_acceleration": e.estimator_acceleration if est == "rls" else "",
-                         "window_start_s": t0, "horizon_s": t1,
-                         "n_steps": n_steps_for(t1, dt)})
-    df = pd.DataFrame(rows)
-    df.insert(0, "row", range(len(df)))
-    df["group"] = df["scenario"] + ":" + df["controller"] + "/" + df["mode"] + df["estimator"].map(
-        lambda x: "" if x == "none" else f"+{x}")
-    return df

@@ -27,12 +27,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .. import __version__
-from ..errors import SpecError
-from ..outdir import check_writable
-from ..io import config_hash, git_commit
-from .plan import plan_chunks
-from .spec import SweepSpec, expand
+from mjx_quadarm import __version__
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.core.outdir import check_writable
+from mjx_quadarm.core.provenance import config_hash, git_commit
+from mjx_quadarm.sweep.plan import plan_chunks
+from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.sweep.spec import SweepSpec
 
 ROWS_DIR = "rows"
 BAD_DIR = "_bad"  # under ROWS_DIR: chunk files that failed the check, kept for inspection

@@ -1,0 +1,227 @@
+"""The high-fidelity plant in MuJoCo MJX at 1 kHz (SPEC section 3).
+
+``Plant(kind)`` is built once (it compiles the MJCF and puts it on the device); its methods are
+pure functions of one vehicle, to be batched with ``jax.vmap`` by the engine:
+
+- ``plant.model(params)``: the ``mjx.Model`` with the vehicle's masses, inertias and lengths
+  written into the fields they change (so a vmap over ``params`` batches only those fields);
+- ``plant.init(params, q, q_dot)``: a ``PlantState`` at a 10-DOF state, actuators at hover;
+- ``plant.step(params, state, u)``: one period: mixer, rotor and joint lags, ``mjx.step``;
+- ``plant.measure(params, state)``: the 10-DOF ``(q, q_dot)`` (``measurement`` module).
+
+Solver: the tendon plant runs MJX's Newton solver with ``iterations = 1, ls_iterations = 4``
+(``TENDON_SOLVER``) unless told otherwise; MuJoCo's defaults (100, 50) are a spec's
+``solver_iterations = 100, ls_iterations = 50``. Measured on every paper scenario (pd and
+mcg/coop at three (m_p, l_p) points, 10 s from the start): the payload stays within 1.7e-5 m of
+the default solver's trajectory and the stretch within 2.4e-5 of l_p (as with the default), at
+twice the closed-loop rate on a CPU (docs/model.md, tests/test_plant.py); the constraint
+problem of one taut cable is solved in one Newton step, and the while loop of 100 iterations
+is gone (reverse mode works through it, SPEC 9). The rigid plant keeps MuJoCo's defaults.
+
+Parameters that MuJoCo derives at compile time for its constraint solver (``*_invweight0``)
+keep their nominal values when a sweep perturbs masses; they only scale the softness of the
+cable limit, whose stretch is measured per rollout.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_quadarm.model import kinematics as kin
+from mjx_quadarm.model.params import PlantParams, nominal_params
+from mjx_quadarm.plant import actuators
+from mjx_quadarm.plant._mjx import mjx
+from mjx_quadarm.plant.measurement import measure
+from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, PlantKind, compile_model, payload_sphere_inertia
+
+
+class PlantState(NamedTuple):
+    """Plant state: MJX data plus actuator lag states."""
+
+    data: mjx.Data
+    omega_rotor: jnp.ndarray  # (4,) rotor speeds [rad/s]
+    tau_joint: jnp.ndarray  # (2,) applied arm-joint torques [N m]
+
+
+class CompactData(NamedTuple):
+    """What of ``mjx.Data`` the next step reads (positions, velocities, the solver's warm start, time):
+    the loop's carry holds this, and ``Plant.expand`` rebuilds a full ``mjx.Data`` from it (MuJoCo
+    derives everything else from ``qpos``, ``qvel`` and the inputs each step)."""
+
+    qpos: jnp.ndarray
+    qvel: jnp.ndarray
+    qacc_warmstart: jnp.ndarray
+    time: jnp.ndarray
+
+
+class CompactState(NamedTuple):
+    """``PlantState`` with ``CompactData`` in place of ``mjx.Data`` (the closed loop's carry)."""
+
+    data: CompactData
+    omega_rotor: jnp.ndarray
+    tau_joint: jnp.ndarray
+
+
+TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant by default (module docstring)
+
+
+class Plant:
+    """One of the two plants of SPEC section 3; see the module docstring."""
+
+    def __init__(self, kind: PlantKind | str = PlantKind.TENDON, nominal: PlantParams | None = None,
+                 solver_iterations: int | None = None, ls_iterations: int | None = None,
+                 integrator: str | None = None):
+        self.kind = PlantKind(kind)
+        nominal = nominal or nominal_params()
+        self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator)
+        if self.kind is PlantKind.TENDON:
+            solver_iterations = TENDON_SOLVER[0] if solver_iterations is None else solver_iterations
+            ls_iterations = TENDON_SOLVER[1] if ls_iterations is None else ls_iterations
+        if solver_iterations is not None:
+            self.mj_model.opt.iterations = int(solver_iterations)
+        if ls_iterations is not None:
+            self.mj_model.opt.ls_iterations = int(ls_iterations)
+        name = lambda obj, n: mujoco.mj_name2id(self.mj_model, obj, n)  # noqa: E731
+        B = mujoco.mjtObj.mjOBJ_BODY
+        self.body_uav, self.body_link1, self.body_link2, self.body_payload = (
+            name(B, n) for n in ("uav", "link1", "link2", "payload"))
+        self.site_hook = name(mujoco.mjtObj.mjOBJ_SITE, "hook")
+        self.site_payload = name(mujoco.mjtObj.mjOBJ_SITE, "payload")
+        self.mjx_model = mjx.put_model(self.mj_model)
+
+    # ------------------------------------------------------------------ model and state maps
+    def model(self, params: PlantParams) -> mjx.Model:
+        """The MJX model with ``params.vehicle`` written into the fields it changes."""
+        m = self.mjx_model
+        v = params.vehicle
+        dt = m.body_mass.dtype
+        f = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
+        rigid = self.kind is PlantKind.RIGID
+        ip = POINT_PAYLOAD_INERTIA * jnp.ones(3, dt) if rigid else payload_sphere_inertia(f(v.mp)) * jnp.ones(3, dt)
+        mass = m.body_mass.at[self.body_uav].set(f(v.m0)).at[self.body_link1].set(f(v.m1))
+        mass = mass.at[self.body_link2].set(f(v.m2)).at[self.body_payload].set(f(v.mp))
+        inertia = m.body_inertia.at[self.body_uav].set(f(v.I0)).at[self.body_link1].set(f(v.I1))
+        inertia = inertia.at[self.body_link2].set(f(v.I2)).at[self.body_payload].set(ip)
+        zero = jnp.zeros((), dt)
+        down = lambda a: jnp.stack([zero, zero, -f(a)])  # noqa: E731
+        ipos = m.body_ipos.at[self.body_link1].set(down(0.5 * v.l1)).at[self.body_link2].set(down(0.5 * v.l2))
+        pos = m.body_pos.at[self.body_link2].set(down(v.l1))
+        site_pos = m.site_pos.at[self.site_hook].set(down(v.l2))
+        fields = dict(body_mass=mass, body_inertia=inertia, body_ipos=ipos, body_pos=pos, site_pos=site_pos,
+                      opt=m.opt.replace(gravity=jnp.stack([zero, zero, -f(v.g)])))
+        if rigid:
+            fields["body_ipos"] = ipos.at[self.body_payload].set(down(v.lp))
+            fields["body_pos"] = pos.at[self.body_payload].set(down(v.l2))
+            fields["site_pos"] = site_pos.at[self.site_payload].set(down(v.lp))
+        else:
+            fields["tendon_range"] = m.tendon_range.at[0, 1].set(f(v.lp))
+        return m.replace(**fields)
+
+    def q10_to_mj(self, params: PlantParams, q, qd):
+        """MuJoCo ``(qpos, qvel)`` of a 10-DOF state ``(q, q_dot)``.
+
+        UAV: free joint position and quaternion, world linear and body angular velocity
+        ``w_b = T_b eta_dot``. Rigid rod: hinge angles ``(b, a)`` with
+        ``R2 Ry(b) Rx(a) [0,0,-1] = -q_c``. Tendon: the payload's free joint at ``p_p``.
+        """
+        v = params.vehicle
+
+        def pos_map(qq):
+            fk = kin.forward_kinematics(v, qq)
+            quat = kin.quat_from_R(fk.R_world_body)
+            head = jnp.concatenate([qq[0:3], quat, qq[6:8]])
+            if self.kind is PlantKind.RIGID:
+                d_local = fk.R_world_link2.T @ (-kin.cable_dir(qq[8], qq[9]))
+                b = jnp.arctan2(-d_local[0], -d_local[2])
+                a = jnp.arctan2(d_local[1], jnp.sqrt(d_local[0] ** 2 + d_local[2] ** 2))
+                return jnp.concatenate([head, jnp.stack([b, a])])
+            unit = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=qq.dtype)
+            return jnp.concatenate([head, fk.p_world_payload, unit])
+
+        qpos, qpos_dot = jax.jvp(pos_map, (q,), (qd,))
+        w_b = kin.T_body_euler(q[3:6]) @ qd[3:6]
+        head = jnp.concatenate([qd[0:3], w_b, qd[6:8]])
+        if self.kind is PlantKind.RIGID:
+            qvel = jnp.concatenate([head, qpos_dot[9:11]])
+        else:
+            qvel = jnp.concatenate([head, qpos_dot[9:12], jnp.zeros(3, q.dtype)])
+        return qpos, qvel
+
+    def velocity_jacobian(self, params: PlantParams, q):
+        """``J = d qvel / d q_dot`` (nv x 10), so that ``M_10 = J^T M_mj J`` (SPEC section 4)."""
+        return jax.jacfwd(lambda qd: self.q10_to_mj(params, q, qd)[1])(jnp.zeros_like(q))
+
+    def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> PlantState:
+        """Plant state at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque.
+
+        Only ``qpos``/``qvel`` are set; MuJoCo's derived quantities are computed by the first step.
+        Jitted here, because MJX functions run op by op are very slow.
+        """
+        qd = jnp.zeros_like(q) if qd is None else qd
+        if omega_rotor is None:
+            omega_rotor = actuators.hover_omega(params.vehicle, params.actuator)
+        return self._init_jit(params, q, qd, omega_rotor)
+
+    @functools.cached_property
+    def _init_jit(self):
+        def init(params, q, qd, omega_rotor):
+            model = self.model(params)
+            dtype = model.body_mass.dtype
+            qpos, qvel = self.q10_to_mj(params, q, qd)
+            data = mjx.make_data(model).replace(qpos=qpos.astype(dtype), qvel=qvel.astype(dtype))
+            omega = jnp.asarray(omega_rotor, dtype=q.dtype) * jnp.ones(4, q.dtype)
+            return PlantState(data, omega, jnp.zeros(2, q.dtype))
+
+        return jax.jit(init)
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, params: PlantParams, state: PlantState, u, f_ext_world=None) -> PlantState:
+        """Advance one period ``dt`` under controller command ``u`` (6,).
+
+        ``f_ext_world``: optional external force on the UAV's centre of mass, world frame [N] (3,)
+        (wind gusts), held over the period.
+        """
+        act = params.actuator
+        cmd = actuators.mix(params.vehicle, act, u)
+        omega = actuators.lag(state.omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
+        tau = actuators.lag(state.tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
+        dtype = state.data.qpos.dtype
+        ctrl = jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(dtype)
+        data = state.data.replace(ctrl=ctrl)
+        if f_ext_world is not None:
+            data = data.replace(xfrc_applied=data.xfrc_applied.at[self.body_uav, 0:3].set(f_ext_world.astype(dtype)))
+        data = mjx.step(self.model(params), data)
+        return PlantState(data, omega, tau)
+
+    def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:
+        """Advance one period with raw MuJoCo ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
+        data = mjx.step(self.model(params), state.data.replace(ctrl=ctrl.astype(state.data.qpos.dtype)))
+        return state._replace(data=data)
+
+    def compact(self, state: PlantState) -> CompactState:
+        """The part of ``state`` the next step needs (``CompactData``)."""
+        d = state.data
+        return CompactState(CompactData(d.qpos, d.qvel, d.qacc_warmstart, d.time), state.omega_rotor, state.tau_joint)
+
+    def expand(self, params: PlantParams, c: CompactState) -> PlantState:
+        """A full ``PlantState`` from a ``CompactState`` (zeros for what MuJoCo derives in the step)."""
+        data = mjx.make_data(self.model(params)).replace(qpos=c.data.qpos, qvel=c.data.qvel,
+                                                        qacc_warmstart=c.data.qacc_warmstart, time=c.data.time)
+        return PlantState(data, c.omega_rotor, c.tau_joint)
+
+    def measure(self, params: PlantParams, state: PlantState):
+        """10-DOF ``(q, q_dot)`` of the current state (see ``measurement.measure``)."""
+        return measure(self.kind, params.vehicle, state.data.qpos, state.data.qvel)
+
+
+def hover_state(q_dtype=jnp.float32, p0=(0.0, 0.0, 0.0)):
+    """10-DOF hover configuration at ``p0`` with arm and cable vertical."""
+    q = np.zeros(10)
+    q[0:3] = p0
+    return jnp.asarray(q, dtype=q_dtype)

@@ -1,0 +1,148 @@
+"""A sweep spec's ``[tune]`` section (docs/tuning.md): the training set, the descent's settings and
+the loss weights; one-line errors naming the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mjx_quadarm.control.laws import SwingMode
+from mjx_quadarm.core import spec_fields as F
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.loop import scenarios as traj
+from mjx_quadarm.loop.loss import LossWeights
+from mjx_quadarm.model import limits
+from mjx_quadarm.plant.mjcf import PlantKind
+
+
+@dataclass(frozen=True)
+class TrainSet:
+    """Training rollouts of ``[[tune.train]]``: one scenario, its (m_p [kg], l_p [m], speed [m/s]) points."""
+
+    scenario: traj.Scenario
+    points: tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """The ``[tune]`` section: what ``quadarm tune`` (and a sweep with this section) optimizes.
+
+    The mcg law with swing ``mode`` is trained on ``plant`` (rigid by default: smooth, reverse-mode
+    differentiable) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
+    sensor noise, no gust; keys from ``base_seed``, distinct from the sweep's). Each rollout flies
+    the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
+    [s] to ``horizon_s``. ``gradient``: ``reverse`` runs all windows of all vehicles side by side
+    from the states of a forward reference rollout, re-anchored every ``reanchor_every`` steps
+    (``parallel_time``); ``forward`` differentiates the whole span exactly (``jax.jacfwd``).
+    ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
+    ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
+    ``front``: swing weights, one tuning each (``weightings``), the best on validation kept.
+    """
+
+    mode: SwingMode
+    plant: PlantKind
+    steps: int
+    learning_rate: float
+    clip_norm: float
+    start_s: float
+    horizon_s: float
+    window_s: float
+    seeds: tuple[int, ...]
+    base_seed: int
+    init_k_coup: float
+    weights: tuple[float, float, float, float]  # tuning.LossWeights: tracking, swing, effort, domain
+    train: tuple[TrainSet, ...]
+    gradient: str = "reverse"  # reverse: parallel-time truncated windows; forward: jacfwd over the whole span
+    reanchor_every: int = 5  # optimizer steps between forward reference rollouts (reverse mode)
+    front: tuple[float, ...] = ()  # swing weights of a Pareto front (the other weights as ``weights``)
+
+    @property
+    def weightings(self) -> tuple[tuple[float, float, float, float], ...]:
+        """The loss weightings tuned: ``weights``, or one per ``front`` swing weight."""
+        if not self.front:
+            return (tuple(self.weights),)
+        return tuple((self.weights[0], w, self.weights[2], self.weights[3]) for w in self.front)
+
+    @property
+    def n_windows(self) -> int:
+        return int(round((self.horizon_s - self.start_s) / self.window_s))
+
+    def normalized(self) -> dict:
+        return {"mode": self.mode.value, "plant": self.plant.value, "steps": self.steps,
+                "learning_rate": self.learning_rate, "clip_norm": self.clip_norm, "start_s": self.start_s,
+                "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
+                "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
+                "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train],
+                "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front)}
+
+
+TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
+                 "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
+                 "gradient": "reverse", "reanchor_every": 5, "front": []}
+
+
+GRADIENTS = ("reverse", "forward")
+
+
+def parse(t, sweep_base_seed: int) -> TuneSpec:
+    if not isinstance(t, dict):
+        raise SpecError("tune: must be a table [tune]")
+    F.check_keys(t, "tune", set(TUNE_DEFAULTS) | {"base_seed", "weights", "train"})
+    g = {**TUNE_DEFAULTS, **t}
+    try:
+        mode = SwingMode(g["mode"])
+    except ValueError:
+        raise SpecError(f"tune.mode: unknown swing mode {g['mode']!r}; choose from none, arm, uav, coop") from None
+    try:
+        plant = PlantKind(g["plant"])
+    except ValueError:
+        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from rigid, tendon") from None
+    steps = F.integer(g["steps"], "tune.steps", 1)
+    lr, clip = F.number(g["learning_rate"], "tune.learning_rate"), F.number(g["clip_norm"], "tune.clip_norm")
+    for name, v in (("learning_rate", lr), ("clip_norm", clip)):
+        if v <= 0:
+            raise SpecError(f"tune.{name}: must be positive, got {v}")
+    start, horizon, window = (F.nonneg(g[k], f"tune.{k}") for k in ("start_s", "horizon_s", "window_s"))
+    if window <= 0:
+        raise SpecError(f"tune.window_s: must be positive, got {window}")
+    if horizon <= start:
+        raise SpecError(f"tune.horizon_s: {horizon} s must come after tune.start_s = {start} s")
+    n = (horizon - start) / window
+    if abs(n - round(n)) > 1e-6:
+        raise SpecError(f"tune.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
+    k0 = F.number(g["init_k_coup"], "tune.init_k_coup")
+    if not 0.0 < k0 < 1.0:
+        raise SpecError(f"tune.init_k_coup: must be strictly inside (0, 1), got {k0}")
+    w = g.get("weights", {})
+    if not isinstance(w, dict):
+        raise SpecError("tune.weights: must be a table [tune.weights]")
+    F.check_keys(w, "tune.weights", set(LossWeights._fields))
+    weights = tuple(F.nonneg(w.get(k, d), f"tune.weights.{k}") for k, d in LossWeights()._asdict().items())
+    if not any(weights[:3]):
+        raise SpecError("tune.weights: tracking, swing and effort are all zero; nothing to tune for")
+    train = g.get("train")
+    if not train or not isinstance(train, list):
+        raise SpecError("tune.train: give at least one [[tune.train]] table (scenario and points)")
+    sets = []
+    for i, tr in enumerate(train):
+        path = f"tune.train[{i}]"
+        if not isinstance(tr, dict):
+            raise SpecError(f"{path}: must be a table")
+        F.check_keys(tr, path, {"scenario", "points"})
+        try:
+            scen = traj.Scenario(tr.get("scenario"))
+        except ValueError:
+            raise SpecError(f"{path}.scenario: unknown scenario {tr.get('scenario')!r}; choose from "
+                            f"{', '.join(s.value for s in traj.Scenario)}") from None
+        if "points" not in tr:
+            raise SpecError(f"{path}.points: missing")
+        sets.append(TrainSet(scen, limits.points(tr["points"], f"{path}.points")))
+    if g["gradient"] not in GRADIENTS:
+        raise SpecError(f"tune.gradient: unknown {g['gradient']!r}; choose from {', '.join(GRADIENTS)}")
+    every = F.integer(g["reanchor_every"], "tune.reanchor_every", 1)
+    if not isinstance(g["front"], list):
+        raise SpecError("tune.front: must be a list of swing weights, e.g. [0.3, 1, 3, 10, 30]")
+    front = tuple(F.nonneg(x, "tune.front") for x in g["front"])
+    return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, F.seeds(g["seeds"], "tune.seeds"),
+                    F.base_seed(t.get("base_seed", (sweep_base_seed + 1) % (F.MAX_SEED + 1)), "tune.base_seed"), k0,
+                    weights, tuple(sets), g["gradient"], every, front)
