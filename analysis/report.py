@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mjx_quadarm.analysis import load, plots
+from mjx_quadarm.analysis import design, load, plots
 from mjx_quadarm.analysis.summary import format_table, summary
 from mjx_quadarm.analysis.tables import Table, build_tables, improvement, write_tables
 
@@ -154,6 +154,8 @@ def write_report(sweep_dir: str | Path) -> Path:
     lines += ["", "Our readings where the paper is silent, and the likely causes of the disagreements (gains the "
               "paper does not give, the arm's reach, the literal WLS that puts the correction on the platform), "
               "are in `docs/controllers.md`, claim by claim; the Monte-Carlo model is in `docs/sweeps.md`."]
+    if design.has_design(rows):
+        lines += ["", *design.section(rows, d)]
     lines += ["", "## Tables", ""]
     if not tables:
         lines.append("No experiment named `table5` … `table9` in this sweep.")

@@ -82,7 +82,7 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     from mjx_quadarm.sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
-    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps)
+    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps, design_on=spec.design_on)
     mc = monte_carlo(spec)
     args = jax.device_put(_inputs(batch, controller, n_steps, mode))
     carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
@@ -161,7 +161,7 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
     from mjx_quadarm.sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
-    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1)
+    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1, design_on=spec.design_on)
     mc = monte_carlo(spec)
     inp = jax.device_put(_inputs(batch, controller, 1000, mode))
     carry = jax.jit(jax.vmap(prog._init_one, in_axes=(None, 0)))(mc, inp)

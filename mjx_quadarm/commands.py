@@ -8,6 +8,7 @@ subcommands are one call each (``validation.validate``, ``single.run``, ``tables
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from mjx_quadarm import analysis
 from mjx_quadarm.analysis.sysid import write_sysid_report
 from mjx_quadarm.analysis.tables import build_tables, write_tables
 from mjx_quadarm.analysis.tuning import write_tuning_report
+from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
@@ -23,6 +25,7 @@ from mjx_quadarm.sweep.store import check_out_for, finished_chunks, lock, spec_h
 from mjx_quadarm.sysid.pipeline import run_sysid
 from mjx_quadarm.sysid.spec import SysidSpec, load_spec
 from mjx_quadarm.tune import run as tuner
+from mjx_quadarm.tune import sensitivity
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -30,8 +33,9 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     """``quadarm sweep``: run (or resume) a spec into ``out`` and return its rows (``engine.SweepResult``).
 
     A spec with a ``[tune]`` section and tuned rows is tuned first (or the tuning under
-    ``out/tuning`` is reused), then swept with the tuned gains. ``devices``, ``process_index`` and
-    ``process_count`` as in ``engine.sweep``.
+    ``out/tuning`` is reused), then swept with the tuned gains. A ``[sensitivity]`` section is
+    computed after the rows (``out/sensitivity.parquet``, kept once written; ``tune.sensitivity``).
+    ``devices``, ``process_index`` and ``process_count`` as in ``engine.sweep``.
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
@@ -42,8 +46,14 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
             # by the engine, and needs the gains too
             if _missing_chunks(spec, out) or (out / tuner.TUNING_DIR / "tune.json").exists():
                 spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
-        return engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
-                            process_count=process_count)
+        res = engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
+                           process_count=process_count)
+        if spec.sensitivity is not None and not (out / sensitivity.FILE).exists() and (process_index or 0) == 0:
+            t0 = time.perf_counter()
+            df = sensitivity.sensitivities(spec.sensitivity, progress=print if progress else None)
+            df["wall_time_s"] = time.perf_counter() - t0
+            write_parquet_atomic(df, out / sensitivity.FILE)
+        return res
 
 
 def _missing_chunks(spec: SweepSpec, out) -> bool:

@@ -18,11 +18,11 @@ from mjx_quadarm.control.laws import MCGGains, SwingMode
 GAIN_SHAPES = {"kp_pos": 3, "kd_pos": 3, "kp_att": 3, "kd_att": 3, "kp_arm": 2, "kd_arm": 2, "swing_stiffness": 2,
                "swing_damping": 2, "k_coup": 0, "eps_wls": 0, "svd_tol": 0, "tilt_max": 0,
                "k_arm": 0, "arm_stiffness": 0, "arm_damping": 0, "kp_hold": 2, "kd_hold": 2, "steer_swing": 0,
-               "alpha2_max": 0}
+               "alpha2_max": 0, "ki_pos": 3}
 
 
 #: Keys a gains file may leave out (files written before the arm channel existed): ``MCGGains``'s defaults.
-OPTIONAL_GAINS = ("k_arm", "arm_stiffness", "arm_damping", "kp_hold", "kd_hold", "steer_swing", "alpha2_max")
+OPTIONAL_GAINS = ("k_arm", "arm_stiffness", "arm_damping", "kp_hold", "kd_hold", "steer_swing", "alpha2_max", "ki_pos")
 
 
 def write_gains(path: str | os.PathLike, gains, mode: str, meta: dict | None = None) -> Path:

@@ -92,7 +92,8 @@ class PDGains(NamedTuple):
     """Table 4 "Traditional" gains; arm-joint gains are ours (the paper gives none).
 
     kp_pos [1/s^2], kd_pos [1/s] (eq. 14); kp_att [N m/rad], kd_att [N m s/rad];
-    kp_arm [N m/rad], kd_arm [N m s/rad].
+    kp_arm [N m/rad], kd_arm [N m s/rad]; ki_pos [1/s^3]: integral action on the position error
+    (ours: section 3.3 mentions it, Table 4 gives none, so 0 is Table 4's law).
     """
 
     kp_pos: np.ndarray
@@ -101,6 +102,7 @@ class PDGains(NamedTuple):
     kd_att: np.ndarray
     kp_arm: np.ndarray
     kd_arm: np.ndarray
+    ki_pos: np.ndarray = np.zeros(3)
 
 
 class MCGGains(NamedTuple):
@@ -118,6 +120,8 @@ class MCGGains(NamedTuple):
     the pendulum); kp_hold [1/s^2], kd_hold [1/s] (2,): the arm's hold while the channel acts
     (joint 1 to its steered angle, joint 2 to zero); steer_swing [rad]: swing amplitude where
     steering starts (full at twice it); alpha2_max [rad]: joint-2 range the channel may use.
+
+    ki_pos [1/s^3]: integral action on the position error, as in ``PDGains`` (0: Table 4's law).
     """
 
     kp_pos: np.ndarray
@@ -139,6 +143,7 @@ class MCGGains(NamedTuple):
     kd_hold: np.ndarray = np.array([10.0, 2.0])
     steer_swing: float = float(np.radians(1.0))
     alpha2_max: float = 0.4
+    ki_pos: np.ndarray = np.zeros(3)
 
 
 ARM_CHANNEL_FIELDS = ("k_arm", "arm_stiffness", "arm_damping", "kp_hold", "kd_hold", "steer_swing", "alpha2_max")
@@ -191,8 +196,12 @@ E_Z = np.array([0.0, 0.0, 1.0])
 
 
 def _position_accel(gains, ref: Reference, q, qd):
-    """``a_p,d = p_ddot_d + K_D,p (p_dot_d - p_dot) + K_P,p (p_d - p)`` (eq. 14)."""
-    return ref.a + gains.kd_pos * (ref.v - qd[0:3]) + gains.kp_pos * (ref.p - q[0:3])
+    """``a_p,d = p_ddot_d + K_D,p (p_dot_d - p_dot) + K_P,p (p_d - p)`` (eq. 14), plus
+    ``K_I,p int (p_d - p) dt`` where the loop keeps the integral (``ref.e_int``; anti-windup there)."""
+    a = ref.a + gains.kd_pos * (ref.v - qd[0:3]) + gains.kp_pos * (ref.p - q[0:3])
+    if ref.e_int is None:
+        return a
+    return a + gains.ki_pos * ref.e_int
 
 
 def pd_control(gains: PDGains, model: VehicleParams, act: ActuatorParams, ref: Reference, ff: AttitudeFF, q, qd,

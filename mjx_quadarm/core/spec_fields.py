@@ -81,6 +81,13 @@ def base_seed(x, path) -> int:
     return v
 
 
+def positive(x, path):
+    v = number(x, path)
+    if v <= 0:
+        raise SpecError(f"{path}: must be positive, got {v}")
+    return v
+
+
 def nonneg(x, path):
     v = number(x, path)
     if v < 0:

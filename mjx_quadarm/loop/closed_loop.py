@@ -86,13 +86,19 @@ def default_extras(dtype=jnp.float32) -> Extras:
                   mcarlo.Gust(z, z + 1, z, z), mcarlo.GustDraw(z, z), est.cast(est.RLSParams(), dtype))
 
 
+I_POS_MAX = 0.5  # [m s] anti-windup: each axis of the position-error integral is clamped to this
+
+
 class Carry(NamedTuple):
     """The loop's state between steps: the plant's compact state (what its next step reads,
-    ``plant.CompactState``: 0.2 kB where the whole ``mjx.Data`` is several), the estimator, the metrics."""
+    ``plant.CompactState``: 0.2 kB where the whole ``mjx.Data`` is several), the estimator, the metrics,
+    and the integral of the measured position error ``int (p_d - p) dt`` [m s] for the laws' integral
+    action (``ki_pos``), clamped per axis to ``I_POS_MAX`` (anti-windup by clamping)."""
 
     plant: CompactState
     estimator: est.RLSState
     metrics: metrics.MetricsCarry
+    p_err_int: jnp.ndarray
 
 
 class View(NamedTuple):
@@ -195,13 +201,13 @@ class Loop:
         dtype = jnp.zeros(()).dtype if dtype is None else dtype
         state = self.plant.init(pp, initial_q(dtype))
         q0, qd0 = self.plant.measure(pp, state)
-        return Carry(self.plant.compact(state), est.init(extras.rls, q0, qd0), metrics.init(dtype))
+        return Carry(self.plant.compact(state), est.init(extras.rls, q0, qd0), metrics.init(dtype), jnp.zeros(3, dtype))
 
     def step(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras, carry: Carry, k):
         """One control and physics period ``k -> k + 1``: ``(carry, View)``. Each stage runs in a
         ``jax.named_scope`` of its name, so the optimized HLO (and a profile) shows what each costs."""
         plant, act = self.plant, pp.actuator
-        compact, e, mc = carry
+        compact, e, mc, e_int = carry
         state = plant.expand(pp, compact)
         dtype = state.omega_rotor.dtype
         t = k.astype(dtype) * act.dt
@@ -230,7 +236,7 @@ class Loop:
                 terms = dyn.shift_mass(terms, slope, mp_ctrl - model.mp)  # exactly unchanged where rls is off
         # reference, feed-forward, control
         with jax.named_scope("reference"):
-            ref = self.reference(row, t)
+            ref = self.reference(row, t)._replace(e_int=e_int)
         with jax.named_scope("feedforward"):
             ff = self.feedforward(row, ctrl_model, t)
         with jax.named_scope("control"):
@@ -257,8 +263,10 @@ class Loop:
             new_state = stepped._replace(omega_rotor=new_compact.omega_rotor, tau_joint=new_compact.tau_joint)
             if estimating:
                 e = est.applied(e, applied_input(act, stepped.omega_rotor, stepped.tau_joint))
+            e_int_new = jnp.clip(e_int + (ref.p - q_meas[0:3]) * act.dt, -I_POS_MAX, I_POS_MAX)
+            e_int = jnp.where(freeze, e_int, e_int_new)
         view = View(k, t, q, qd, ref, u, info, length, state, new_state, ctrl_model.mp)
-        return Carry(new_compact, e, mc), view
+        return Carry(new_compact, e, mc, e_int), view
 
     # ------------------------------------------------------------------ whole rollouts
     def run(self, pp: PlantParams, model: VehicleParams, row: Row, extras: Extras | None, n_steps: int,

@@ -64,10 +64,15 @@ class ScenarioParams(NamedTuple):
     Attributes:
       speed: path speed [m/s] (figure8, square), or cruise speed (accel_brake); unused by step.
       accel: acceleration and braking magnitude [m/s^2] (accel_brake only).
+      corner_radius: radius of the square's rounded corners [m] (square only; the paper's 0.5 m).
+        At 0 the corners are sharp: the path speed stays the same, so at each corner the velocity
+        reference turns by 90 degrees at once (a step of sqrt(2) v) and the acceleration reference
+        has no impulse; the controller sees the step through its velocity error.
     """
 
     speed: float
     accel: float
+    corner_radius: float = 0.5
 
 
 def default_accel(speed) -> float:
@@ -76,8 +81,9 @@ def default_accel(speed) -> float:
     return float((0.3 + 0.2 * frac) * G_WORLD)
 
 
-def square_perimeter() -> float:
-    return 4 * (SQUARE_SIDE - 2 * SQUARE_RADIUS) + 2 * np.pi * SQUARE_RADIUS
+def square_perimeter(corner_radius=SQUARE_RADIUS):
+    """Length of one square loop [m] with corners of ``corner_radius`` [m]."""
+    return 4 * (SQUARE_SIDE - 2 * corner_radius) + 2 * np.pi * corner_radius
 
 
 def default_speed(scenario: Scenario | str) -> float:
@@ -85,10 +91,12 @@ def default_speed(scenario: Scenario | str) -> float:
     return SCENARIOS.get(scenario).default_speed
 
 
-def make_params(scenario: Scenario | str, speed: float | None = None, accel: float | None = None) -> ScenarioParams:
+def make_params(scenario: Scenario | str, speed: float | None = None, accel: float | None = None,
+                corner_radius: float | None = None) -> ScenarioParams:
     speed = default_speed(scenario) if speed is None else float(speed)
     accel = default_accel(speed) if accel is None else float(accel)
-    return ScenarioParams(speed=speed, accel=accel)
+    corner_radius = SQUARE_RADIUS if corner_radius is None else float(corner_radius)
+    return ScenarioParams(speed=speed, accel=accel, corner_radius=corner_radius)
 
 
 # ---------------------------------------------------------------------------- figure-8 geometry
@@ -175,9 +183,11 @@ def _fig8_at_arclength(s):
 
 
 # ---------------------------------------------------------------------------- square geometry
-def _square_at_arclength(s):
+def _square_at_arclength(s, corner_radius=SQUARE_RADIUS):
     """Rounded square in the plane z = 3 starting at (0, 0) heading +x, counter-clockwise."""
-    a, r = SQUARE_SIDE, SQUARE_RADIUS
+    a = SQUARE_SIDE
+    r = jnp.asarray(corner_radius, s.dtype)
+    r_div = jnp.maximum(r, 1e-9)  # sharp corners (r = 0): no arc is ever reached, see ScenarioParams
     straight = a - 2 * r
     arc = 0.5 * np.pi * r
     side = straight + arc
@@ -191,12 +201,13 @@ def _square_at_arclength(s):
     k = jnp.where(wrap, k + 1, k)
     u = jnp.where(wrap, u - side, u)
     on_arc = u > straight
-    phi = (u - straight) / r
+    phi = (u - straight) / r_div
     x0 = u - 0.5 * straight
     p_loc = jnp.where(on_arc, jnp.stack([0.5 * straight + r * jnp.sin(phi), r - r * jnp.cos(phi)]),
                       jnp.stack([x0, jnp.zeros_like(x0)]))
     t_loc = jnp.where(on_arc, jnp.stack([jnp.cos(phi), jnp.sin(phi)]), jnp.stack([jnp.ones_like(x0), jnp.zeros_like(x0)]))
-    n_loc = jnp.where(on_arc, jnp.stack([-jnp.sin(phi), jnp.cos(phi)]) / r, jnp.zeros(2, dtype=s.dtype))
+    n_loc = jnp.where(on_arc, jnp.stack([-jnp.sin(phi), jnp.cos(phi)]) / r_div,
+                      jnp.zeros(2, dtype=s.dtype))
     # side k is side 0 rotated by k * 90 deg about the square's centre (0, a/2)
     ang = 0.5 * np.pi * k
     c, sn = jnp.cos(ang), jnp.sin(ang)
@@ -275,7 +286,7 @@ def _reference_figure8(sp: ScenarioParams, t) -> Reference:
 
 
 def _reference_square(sp: ScenarioParams, t) -> Reference:
-    pp, dp, ddp = _square_at_arclength(sp.speed * jnp.maximum(t - T_PREFIX, 0.0))
+    pp, dp, ddp = _square_at_arclength(sp.speed * jnp.maximum(t - T_PREFIX, 0.0), sp.corner_radius)
     return _after_prefix((0.0, 0.0, SQUARE_Z), t, pp, dp * sp.speed, ddp * sp.speed**2)
 
 
@@ -312,7 +323,7 @@ def _no_entry(sp):
 
 
 def _window_square(sp):
-    return T_PREFIX, T_PREFIX + square_perimeter() / sp.speed
+    return T_PREFIX, T_PREFIX + square_perimeter(sp.corner_radius) / sp.speed
 
 
 def _window_accel_brake(sp):

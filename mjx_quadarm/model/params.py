@@ -146,3 +146,18 @@ def from_vector(template: VehicleParams, xi) -> VehicleParams:
 def scale_vehicle(nominal: VehicleParams, factors) -> VehicleParams:
     """``nominal`` with every entry of ``xi`` multiplied by ``factors`` (13,) (identified / nominal)."""
     return from_vector(nominal, to_vector(nominal) * jnp.asarray(factors, jnp.asarray(nominal.mp).dtype))
+
+
+def with_links(nominal: VehicleParams, l1, l2, m1, m2) -> VehicleParams:
+    """``nominal`` with arm links of lengths ``l1, l2`` [m] and masses ``m1, m2`` [kg], each link's
+    inertia scaled as a uniform rod's: ``I_xx, I_yy`` with ``m l^2`` (about the centre of mass,
+    across the link), ``I_zz`` with ``m`` (along it). NumPy, on the host: lengths and masses of
+    shape ``(..., 1)`` give inertias of shape ``(..., 3)``."""
+
+    def scaled(I, m, l, m0, l0):
+        across = (m / m0) * (l / l0) ** 2
+        return I * np.concatenate([across, across, m / m0], axis=-1)
+
+    return nominal._replace(l1=l1, l2=l2, m1=m1, m2=m2,
+                            I1=scaled(nominal.I1, m1, l1, nominal.m1, nominal.l1),
+                            I2=scaled(nominal.I2, m2, l2, nominal.m2, nominal.l2))

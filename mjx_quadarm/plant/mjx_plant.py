@@ -92,12 +92,15 @@ class Plant:
         self.body_uav, self.body_link1, self.body_link2, self.body_payload = (
             name(B, n) for n in ("uav", "link1", "link2", "payload"))
         self.site_hook = name(mujoco.mjtObj.mjOBJ_SITE, "hook")
+        self.joint_alpha2 = name(mujoco.mjtObj.mjOBJ_JOINT, "alpha2")
+        self.arm_actuators = np.array([name(mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("tau_a1", "tau_a2")])
         self.site_payload = name(mujoco.mjtObj.mjOBJ_SITE, "payload")
         self.mjx_model = mjx.put_model(self.mj_model)
 
     # ------------------------------------------------------------------ model and state maps
     def model(self, params: PlantParams) -> mjx.Model:
-        """The MJX model with ``params.vehicle`` written into the fields it changes."""
+        """The MJX model with ``params.vehicle`` written into the fields it changes, and the arm's
+        actuator limits of ``params.actuator`` (joint torque range; joint-2 range where limited)."""
         m = self.mjx_model
         v = params.vehicle
         dt = m.body_mass.dtype
@@ -113,8 +116,14 @@ class Plant:
         ipos = m.body_ipos.at[self.body_link1].set(down(0.5 * v.l1)).at[self.body_link2].set(down(0.5 * v.l2))
         pos = m.body_pos.at[self.body_link2].set(down(v.l1))
         site_pos = m.site_pos.at[self.site_hook].set(down(v.l2))
+        act = params.actuator
+        t_j = f(act.tau_joint_max)
+        ctrlrange = m.actuator_ctrlrange.at[self.arm_actuators].set(jnp.stack([-t_j, t_j]))
         fields = dict(body_mass=mass, body_inertia=inertia, body_ipos=ipos, body_pos=pos, site_pos=site_pos,
-                      opt=m.opt.replace(gravity=jnp.stack([zero, zero, -f(v.g)])))
+                      actuator_ctrlrange=ctrlrange, opt=m.opt.replace(gravity=jnp.stack([zero, zero, -f(v.g)])))
+        if self.mj_model.jnt_limited[self.joint_alpha2]:
+            a2 = f(act.alpha2_max)
+            fields["jnt_range"] = m.jnt_range.at[self.joint_alpha2].set(jnp.stack([-a2, a2]))
         if rigid:
             fields["body_ipos"] = ipos.at[self.body_payload].set(down(v.lp))
             fields["body_pos"] = pos.at[self.body_payload].set(down(v.l2))

@@ -34,8 +34,9 @@ from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.closed_loop import Carry, Extras, Loop, Row
 from mjx_quadarm.loop.columns import true_param_columns
 from mjx_quadarm.loop.rollout import index_tree
-from mjx_quadarm.model.params import PlantParams, nominal_params, scale_vehicle
+from mjx_quadarm.model.params import PlantParams, nominal_params, scale_vehicle, with_links
 from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.sweep import design
 
 SEGMENT_STEPS = 1000  # steps per program call (1 s at 1 kHz)
 
@@ -49,6 +50,24 @@ class RowInputs(NamedTuple):
     model_factors: np.ndarray  # (13,) the controller's masses and inertias relative to the nominal (sysid)
     row: Row
     rls_acceleration: np.ndarray  # int32 ``estimation.RLSParams.acceleration`` (0 rates, 1 positions)
+    design: DesignInputs  # the arm and its actuators (``sweep.design``): the truth's nominal and the model's
+
+
+class DesignInputs(NamedTuple):
+    """A row's design leaves: link lengths l1, l2 [m], masses m1, m2 [kg] and principal inertias
+    I1, I2 (3,) [kg m^2] (``params.with_links``, computed on the host in float64 so that the
+    nominal design is Table 3's to the bit), joint torque limit tau_arm_max [N m], joint lag T_j
+    [s], joint-2 range alpha2_range [rad] (tendon plant)."""
+
+    l1: np.ndarray
+    l2: np.ndarray
+    m1: np.ndarray
+    m2: np.ndarray
+    I1: np.ndarray
+    I2: np.ndarray
+    tau_arm_max: np.ndarray
+    T_j: np.ndarray
+    alpha2_range: np.ndarray
 
 
 class MonteCarlo(NamedTuple):
@@ -82,19 +101,25 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
     if tuned_gains is not None:
         variant_gains.setdefault("tuned", tuned_gains)
     n = len(rows)
-    f32 = lambda c: rows[c].to_numpy(float_dtype())  # noqa: E731
+    nominal = design.nominal_design()
+    defaults = {**design.columns(nominal), "ki_pos": 0.0, "corner_radius": traj.SQUARE_RADIUS}
+    col = lambda c: rows[c].to_numpy(np.float64) if c in rows else np.full(n, defaults[c])  # noqa: E731
+    f32 = lambda c: col(c).astype(float_dtype()) if c in defaults else rows[c].to_numpy(float_dtype())  # noqa: E731
     gains, laws, modes = [], np.zeros(n, np.int32), np.zeros(n, np.int32)
     cache: dict = {}
-    for i, (c, m, k) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"])):
+    for i, (c, m, k, ki, guard) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"], col("ki_pos"),
+                                                 col("alpha2_guard"))):
         law = law_of(c)
-        key = (c, float(k))
+        key = (c, float(k), float(ki), float(guard))
         if key not in cache:
             own = None
             if c != law.name:
                 if c not in variant_gains:
                     raise SpecError(f"controller: {c!r} rows need tuned gains ([tune] or sweep.gains)")
                 own = variant_gains[c]
-            cache[key] = jax.tree_util.tree_map(lambda x: np.asarray(x, float_dtype()), gains_by_law(c, float(k), own))
+            g = gains_by_law(c, float(k), own)
+            g = {name: with_design_gains(lg, float(ki), float(guard)) for name, lg in g.items()}
+            cache[key] = jax.tree_util.tree_map(lambda x: np.asarray(x, float_dtype()), g)
         gains.append(cache[key])
         laws[i], modes[i] = LAWS.index(law.name), mode_index(m)
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *gains)
@@ -110,18 +135,35 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
                     raise SpecError(f"model: {e}") from None
     rls = (rows["estimator"] == "rls").to_numpy() if "estimator" in rows else np.zeros(n, bool)
     scen = np.asarray([traj.SCENARIOS.index(s) for s in rows["scenario"]], np.int32)
-    row = Row(laws, modes, rls, scen, traj.ScenarioParams(f32("speed"), f32("accel")), stacked,
+    row = Row(laws, modes, rls, scen, traj.ScenarioParams(f32("speed"), f32("accel"), f32("corner_radius")), stacked,
               rows["n_steps"].to_numpy(np.int32))
     acc = np.asarray([estimation.ACCELERATIONS.index(a) if a else 0 for a in rows.get("rls_acceleration", [""] * n)],
                      np.int32)
-    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row, acc)
+    links = with_links(nominal_params().vehicle, *(col(k)[:, None] for k in ("l1", "l2", "m1", "m2")))
+    inertias = {"I1": np.asarray(links.I1, float_dtype()), "I2": np.asarray(links.I2, float_dtype())}
+    return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row, acc,
+                     DesignInputs(*(inertias[k] if k in inertias else f32(k) for k in DesignInputs._fields)))
+
+
+def with_design_gains(gains, ki_pos: float, alpha2_guard: float):
+    """A law's gains with a row's integral gain (every law that has ``ki_pos``) and arm-channel range
+    guard (``alpha2_max``, where the law has one and the row sets it: not NaN)."""
+    if hasattr(gains, "ki_pos"):
+        gains = gains._replace(ki_pos=np.full(3, ki_pos))
+    if hasattr(gains, "alpha2_max") and not np.isnan(alpha2_guard):
+        gains = gains._replace(alpha2_max=alpha2_guard)
+    return gains
 
 
 class Program:
     """The compiled-once sweep program of one plant and Monte-Carlo model (see the module docstring)."""
 
-    def __init__(self, plant, noise_on: bool, gust_on: bool, segment_steps: int = SEGMENT_STEPS, unroll: int = 1):
+    def __init__(self, plant, noise_on: bool, gust_on: bool, segment_steps: int = SEGMENT_STEPS, unroll: int = 1,
+                 design_on: bool = False):
         self.plant, self.segment_steps, self.unroll = plant, int(segment_steps), int(unroll)
+        # design axes as row data (``RowInputs.design``); without them Table 3's arm is a constant of
+        # the program, as it was before the axes existed (the same rows to the bit)
+        self.design_on = bool(design_on)
         self.loop = Loop(plant, noise=noise_on, gusts=gust_on)
         self.dtype = float_dtype()  # float32; float64 for a Program built inside ``jax.enable_x64``
         f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype), t)  # noqa: E731
@@ -131,11 +173,16 @@ class Program:
 
     def vehicle(self, mc: MonteCarlo, inp: RowInputs):
         """``(plant params, controller model, extras, Monte-Carlo vehicle)`` of one row."""
-        nominal_v = self.base._replace(mp=inp.m_p, lp=inp.l_p)  # the grid point's nominal vehicle
+        # the grid point's (and design's) nominal vehicle: the truth is drawn around it, the model is it
+        nominal_v, act = self.base._replace(mp=inp.m_p, lp=inp.l_p), self.act
+        if self.design_on:
+            d = inp.design
+            nominal_v = nominal_v._replace(l1=d.l1, l2=d.l2, m1=d.m1, m2=d.m2, I1=d.I1, I2=d.I2)
+            act = act._replace(tau_joint_max=d.tau_arm_max, tau_joint_lag=d.T_j, alpha2_max=d.alpha2_range)
         v = mcarlo.vehicle_for(mc.base_seed, inp.seed, nominal_v, mc.perturbation, mc.gust)
         model = scale_vehicle(nominal_v, inp.model_factors)  # the controller's model (nominal: factors 1)
         extras = Extras(v.keys.noise, mc.noise, mc.gust, v.gust_draw, self.rls._replace(acceleration=inp.rls_acceleration))
-        return PlantParams(v.true, self.act), model, extras, v
+        return PlantParams(v.true, act), model, extras, v
 
     def _init_one(self, mc: MonteCarlo, inp: RowInputs) -> Carry:
         pp, _, extras, _ = self.vehicle(mc, inp)
@@ -218,7 +265,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     replicated = NamedSharding(mesh, PartitionSpec())
     nd = len(devices)
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
-    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on,
+    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on, spec.design_on,
                  LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"
     mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
@@ -231,7 +278,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
         hit = _COMPILED.get(key)
         if hit is None:
             new = True
-            prog = Program(plant, spec.noise_on, spec.gust_on)
+            prog = Program(plant, spec.noise_on, spec.gust_on, design_on=spec.design_on)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
             # empty leaves of MJX data (shape (batch, 0)) cannot be split: XLA keeps them replicated

@@ -45,7 +45,7 @@ from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.loop.montecarlo import Gust, Perturbation, SensorNoise
 from mjx_quadarm.model import limits
 from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.sweep import tune_spec
+from mjx_quadarm.sweep import design, tune_spec
 from mjx_quadarm.sweep.tune_spec import TuneSpec
 from mjx_quadarm.sysid.pipeline import load_models
 
@@ -65,6 +65,15 @@ class Experiment:
     estimator: str = "none"  # "rls": payload-mass RLS in the loop of the mcg-law rows (pd rows keep "none")
     model: str = "nominal"  # the controllers' model: nominal | identified | hybrid (needs sweep.sysid)
     estimator_acceleration: str = "rates"  # the RLS's q_ddot: rate differences | position second differences
+    designs: tuple[design.DesignPoint, ...] = (design.nominal_design(),)  # design axes (``sweep.design``)
+    design_keys: dict = field(default_factory=dict, compare=False)  # what of them the spec set (hashed)
+    ki_pos: tuple[float, ...] = (0.0,)  # integral gains [1/s^3], the same on x, y, z (0: Table 4's laws)
+    corner_radius: tuple[float, ...] = (traj.SQUARE_RADIUS,)  # the square's corner radii [m]
+
+    @property
+    def n_variants(self) -> int:
+        """Rows per (controller, point, k_coup, seed): designs x integral gains x corner radii."""
+        return len(self.designs) * len(self.ki_pos) * len(self.corner_radius)
 
 
 @dataclass(frozen=True)
@@ -86,6 +95,9 @@ class SweepSpec:
     tuned_gains: object = field(default=None, compare=False)  # MCGGains of ``tuned`` rows, once known
     sysid_path: str | None = None  # sweep.sysid: a quadarm sysid folder (identified / hybrid models)
     sysid_models: object = field(default=None, compare=False)  # sysid.IdentifiedModels
+    # [sensitivity]: derivatives at one design point after the sweep (``tune.sensitivity``); they do
+    # not change the rows, so they stay out of the config hash
+    sensitivity: design.SensitivityPoint | None = field(default=None, compare=False)
 
     @property
     def has_tuned(self) -> bool:
@@ -99,6 +111,11 @@ class SweepSpec:
     def gust_on(self) -> bool:
         return float(self.gust.force_n) > 0
 
+    @property
+    def design_on(self) -> bool:
+        """Some experiment sets a design axis (``sweep.design``): the program takes the arm as row data."""
+        return any(e.design_keys for e in self.experiments)
+
     def normalized(self) -> dict:
         """Everything that determines the results, as plain JSON types (hashed into ``config_hash``)."""
         return {
@@ -110,7 +127,11 @@ class SweepSpec:
                              "points": [list(p) for p in e.points], "k_coup": list(e.k_coup), "seeds": list(e.seeds),
                              "horizon_s": e.horizon_s, "estimator": e.estimator, "model": e.model,
                              **({"estimator_acceleration": e.estimator_acceleration}
-                                if e.estimator_acceleration != "rates" else {})}
+                                if e.estimator_acceleration != "rates" else {}),
+                             **({"design": e.design_keys} if e.design_keys else {}),
+                             **({"ki_pos": list(e.ki_pos)} if e.ki_pos != (0.0,) else {}),
+                             **({"corner_radius": list(e.corner_radius)}
+                                if e.corner_radius != (traj.SQUARE_RADIUS,) else {})}
                             for e in self.experiments],
             **({"tune": self.tune.normalized()} if self.tune else {}),
             **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
@@ -157,9 +178,17 @@ def _acceleration(x, path: str) -> str:
     return x
 
 
+def _corner_radius(x, path):
+    v = F.nonneg(x, path)
+    if v > 0.5 * traj.SQUARE_SIDE:
+        raise SpecError(f"{path}: a {v:g} m corner does not fit the {traj.SQUARE_SIDE:g}-m square (at most "
+                        f"{0.5 * traj.SQUARE_SIDE:g} m)")
+    return v
+
+
 def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "rates") -> Experiment:
     allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s",
-               "estimator", "model", "estimator_acceleration"}
+               "estimator", "model", "estimator_acceleration", "ki_pos", "corner_radius", "link_mass", *design.KEYS}
     F.check_keys(t, path, allowed)
     for req in ("scenario", "controllers"):
         if req not in t:
@@ -194,11 +223,16 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
         points = tuple(itertools.product(masses, lengths, speeds))
     k_coup = tuple(F.grid(t.get("k_coup", [1.0]), f"{path}.k_coup", _k_coup))
     seeds = F.seeds(t["seeds"], f"{path}.seeds") if "seeds" in t else default_seeds
+    designs, design_keys = design.parse(t, path)
+    ki_pos = tuple(F.grid(t.get("ki_pos", [0.0]), f"{path}.ki_pos", F.nonneg))
+    if "corner_radius" in t and scenario is not traj.Scenario.SQUARE:
+        raise SpecError(f"{path}.corner_radius: only the square scenario has corners")
+    corners = tuple(F.grid(t.get("corner_radius", [traj.SQUARE_RADIUS]), f"{path}.corner_radius", _corner_radius))
     horizon = None
     if "horizon_s" in t:
         horizon = F.number(t["horizon_s"], f"{path}.horizon_s")
-        for v in sorted({p[2] for p in points}):
-            t0, t1 = (float(x) for x in traj.window(scenario, traj.make_params(scenario, v)))
+        for v, r in sorted({(p[2], r) for p in points for r in corners}):
+            t0, t1 = (float(x) for x in traj.window(scenario, traj.make_params(scenario, v, corner_radius=r)))
             if horizon <= t0:
                 raise SpecError(f"{path}.horizon_s: {horizon} s ends before the evaluation window starts at {t0:g} s")
             if horizon > t1 + 1e-9:
@@ -212,7 +246,7 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
         raise SpecError(f"{path}.model: unknown model {model!r}; choose from {', '.join(MODELS)}")
     acc = _acceleration(t.get("estimator_acceleration", default_acceleration), f"{path}.estimator_acceleration")
     return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon, estimator, model,
-                      acc)
+                      acc, designs, design_keys, ki_pos, corners)
 
 
 def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
@@ -255,7 +289,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
-    F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator"})
+    F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator", "sensitivity"})
     est_doc = doc.get("estimator", {})
     if not isinstance(est_doc, dict):
         raise SpecError("estimator: must be a table [estimator]")
@@ -331,7 +365,8 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
     spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, base_seed,
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
-                     tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models)
+                     tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
+                     design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None)
     if spec.has_tuned and tune is None and gains_path is None:
         e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
@@ -352,15 +387,17 @@ TUNED_K = -1.0  # placeholder k_coup of ``tuned`` rows until the tuned gains are
 
 
 def rows_of(e: Experiment):
+    """``(controller, mode, m_p, l_p, speed, design, ki_pos, corner_radius, k_coup, seed)`` of each row."""
     for c, m in e.controllers:
         ks = e.k_coup if _has_coupling(c, m) else (TUNED_K, ) if c in VARIANTS else (0.0,)
-        for (mp, lp, v), k, s in itertools.product(e.points, ks, e.seeds):
-            yield c, m, mp, lp, v, k, s
+        for (mp, lp, v), d, ki, r, k, s in itertools.product(e.points, e.designs, e.ki_pos, e.corner_radius, ks,
+                                                              e.seeds):
+            yield c, m, mp, lp, v, d, ki, r, k, s
 
 
 def n_rows(spec: SweepSpec) -> int:
     total = 0
     for e in spec.experiments:
         for c, m in e.controllers:
-            total += len(e.points) * (len(e.k_coup) if _has_coupling(c, m) else 1) * len(e.seeds)
+            total += len(e.points) * e.n_variants * (len(e.k_coup) if _has_coupling(c, m) else 1) * len(e.seeds)
     return total
