@@ -2,7 +2,7 @@
 
 ``sweep`` is tune (when the spec has a ``[tune]`` section and tuned rows) -> sweep; ``tune`` is
 tune -> held-out sweep -> ``TUNING.md``; ``sysid`` is identify -> ``SYSID.md``. The other
-subcommands are one call each (``validation.validate``, ``single.run``, ``tables`` here on
+subcommands are one call each (``validation.validate``, ``one_run.run``, ``tables`` here on
 ``analysis.tables``, ``analysis.plots``, ``analysis.report.write_report``, ``bench.bench``).
 """
 

@@ -95,7 +95,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
     (100 Hz) and ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
-    (``trajectories.default_speed``). ``k_coup`` has no effect in mode ``none``. ``horizon_s``
+    (``scenarios.default_speed``). ``k_coup`` has no effect in mode ``none``. ``horizon_s``
     stops the run early (default: the end of the scenario's evaluation window, which it then cuts).
     ``controller="tuned"`` with ``gains`` (a gains TOML from ``quadarm tune``) runs the mcg law
     with those gains and their ``k_coup``; ``mode=None`` then means the file's mode.
@@ -183,7 +183,7 @@ def effective_window(scenario, sp, horizon_s: float | None = None):
 
 
 def timeseries_frame(samples):
-    """Decimated samples (``rollout.Sample`` of stacked arrays) as a flat DataFrame."""
+    """Decimated samples (``closed_loop.Sample`` of stacked arrays) as a flat DataFrame."""
     q, qd = np.asarray(samples.q), np.asarray(samples.qd)
     cols = {"t": np.asarray(samples.t)}
     cols.update({k: q[:, i] for i, k in enumerate(Q_NAMES)})

@@ -1,6 +1,6 @@
 """Geometric attitude command and SO(3) errors (eqs. 16-23).
 
-Pure functions of one vehicle; the controllers in ``controllers.py`` build on them.
+Pure functions of one vehicle; the controllers in ``laws.py`` build on them.
 """
 
 from __future__ import annotations

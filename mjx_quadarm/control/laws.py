@@ -482,7 +482,7 @@ def make_controller(name: ControllerName | str, mode: SwingMode | str = SwingMod
 def default_gains(name: ControllerName | str, k_coup: float = 1.0):
     """Table 4 gains of a controller (plus our defaults for what Table 4 leaves open).
 
-    ``tuned`` has no defaults: its gains come from a gains TOML (``io.read_gains``).
+    ``tuned`` has no defaults: its gains come from a gains TOML (``gains_file.read_gains``).
     """
     name = str(getattr(name, "value", name))
     if name in VARIANTS:

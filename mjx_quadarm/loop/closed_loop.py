@@ -13,15 +13,15 @@ One step is a chain of named stages (in the manner of MJX's ``forward.py``):
    state (with the payload's slope, since they are affine in ``m_p``), shared by the law and the
    payload-mass RLS (section 4.4), which folds in the measurement; rows with the estimator on give
    the controller's model its estimate (certainty equivalence);
-3. ``reference`` and ``feedforward``: the row's scenario (``trajectories.reference_at``), and the
+3. ``reference`` and ``feedforward``: the row's scenario (``scenarios.reference_at``), and the
    attitude feed-forward for laws that use it (``Law.feedforward``);
-4. ``control``: the row's law (``controllers.LAWS``, ``lax.switch`` on ``Row.law``);
+4. ``control``: the row's law (``laws.LAWS``, ``lax.switch`` on ``Row.law``);
 5. ``observe``: the metrics accumulator (SPEC 7, always: it decides divergence);
-6. ``actuate``: an optional input offset (excitation torques), the gust, ``plant.step``;
+6. ``actuate``: an optional input offset (excitation torques), the gust, ``Plant.step``;
    the state freezes after the row's active steps or its divergence.
 
 ``Loop.step`` returns the new carry and a ``View`` of the step; observers turn views into what a
-caller keeps (``record_sample`` for time series, ``tuning`` its loss terms, ``excitation`` its
+caller keeps (``record_sample`` for time series, ``tune.objective`` its loss terms, ``sysid.flights`` its
 regression records), so every caller flies exactly the loop the sweep evaluates.
 """
 
@@ -48,10 +48,10 @@ from mjx_quadarm.plant.mjx_plant import CompactState, Plant, PlantState
 class Row(NamedTuple):
     """What one rollout flies, every field a batchable leaf (SPEC 5-6).
 
-    law: int32 index of ``controllers.LAWS``; mode: int32 index of ``controllers.SWING_MODES``;
+    law: int32 index of ``laws.LAWS``; mode: int32 index of ``laws.SWING_MODES``;
     rls: bool, the payload-mass estimator feeds the model; scenario: int32 index of
-    ``trajectories.SCENARIOS``; sp: its ``ScenarioParams`` (speed [m/s], accel [m/s^2]);
-    gains: every registered law's gains (``controllers.gains_by_law``); n_active: int32, steps that
+    ``scenarios.SCENARIOS``; sp: its ``ScenarioParams`` (speed [m/s], accel [m/s^2], corner radius [m]);
+    gains: every registered law's gains (``laws.gains_by_law``); n_active: int32, steps that
     count (later steps freeze state and metrics, so rows of any length share one program).
     """
 
@@ -91,7 +91,7 @@ I_POS_MAX = 0.5  # [m s] anti-windup: each axis of the position-error integral i
 
 class Carry(NamedTuple):
     """The loop's state between steps: the plant's compact state (what its next step reads,
-    ``plant.CompactState``: 0.2 kB where the whole ``mjx.Data`` is several), the estimator, the metrics,
+    ``mjx_plant.CompactState``: 0.2 kB where the whole ``mjx.Data`` is several), the estimator, the metrics,
     and the integral of the measured position error ``int (p_d - p) dt`` [m s] for the laws' integral
     action (``ki_pos``), clamped per axis to ``I_POS_MAX`` (anti-windup by clamping)."""
 

@@ -123,10 +123,10 @@ def _settle_code(scenario):
 def update(scenario, c: MetricsCarry, t, window, q, qd, p_ref, cable_length, lp, entry=None,
            tau_joint=None) -> MetricsCarry:
     """Fold in the sample at time ``t`` (measured ``q, q_dot``, reference position, cable length);
-    ``entry``: the scenario's entry interval ``(t0, t1)`` (``trajectories.entry_at``; None: none);
+    ``entry``: the scenario's entry interval ``(t0, t1)`` (``scenarios.entry_at``; None: none);
     ``tau_joint``: the applied arm torques (None: zero).
 
-    ``scenario``: a scenario name, or its ``settle`` code (``trajectories.settle_kind``: batch
+    ``scenario``: a scenario name, or its ``settle`` code (``scenarios.settle_kind``: batch
     data, so one program serves rows of every scenario; each row's step or swing bookkeeping is
     selected by ``where``)."""
     settle = _settle_code(scenario)

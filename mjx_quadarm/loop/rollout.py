@@ -1,7 +1,7 @@
-"""Whole rollouts of one vehicle on the closed loop of ``loop.Loop`` (the loop itself lives there).
+"""Whole rollouts of one vehicle on the closed loop of ``closed_loop.Loop`` (the loop itself lives there).
 
 ``make_rollout`` fixes a controller, mode, scenario and number of steps for callers that fly one
-structure (single runs, tests): it builds the ``loop.Row`` once and returns a pure function of
+structure (single runs, tests): it builds the ``closed_loop.Row`` once and returns a pure function of
 ``(plant_params, model, gains, scenario_params, extras)``, which a caller may ``vmap``.
 """
 
@@ -27,7 +27,7 @@ ESTIMATORS = ("none", "rls")
 
 
 class RolloutExtras(NamedTuple):
-    """Per-rollout inputs beyond the physics (``loop.Extras`` plus the active step count)."""
+    """Per-rollout inputs beyond the physics (``closed_loop.Extras`` plus the active step count)."""
 
     n_active: jnp.ndarray
     noise_key: jnp.ndarray
@@ -59,7 +59,7 @@ def make_rollout(plant: Plant, controller: str, mode: str, scenario: str, n_step
                  estimator: str = "none"):
     """Build ``rollout(plant_params, model, gains, sp, extras=None) -> (MetricsCarry, samples | None)``.
 
-    ``record_every``: record a ``loop.Sample`` every that many steps (``None``: no time series).
+    ``record_every``: record a ``closed_loop.Sample`` every that many steps (``None``: no time series).
     ``noise``, ``gusts``: compile in sensor noise and the wind gust of ``extras``
     (``RolloutExtras``; without it every step is active and there is neither).
     ``estimator="rls"``: the payload-mass RLS feeds the controller's model (certainty equivalence).

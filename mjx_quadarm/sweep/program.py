@@ -1,6 +1,6 @@
 """The sweep's program: one per plant, serving every row of a sweep (SPEC 8), compiled and run.
 
-Every row is data (``loop.Row`` plus the grid point, seed and model factors: ``RowInputs``), so
+Every row is data (``closed_loop.Row`` plus the grid point, seed and model factors: ``RowInputs``), so
 rows of any scenario, law, swing mode, estimator, gains and horizon share one compiled program.
 The program advances a batch by one *segment* of ``SEGMENT_STEPS`` steps (a ``lax.scan``); the
 engine calls it until the batch's longest row has ended, so a chunk costs only its own longest
@@ -94,7 +94,7 @@ class Output(NamedTuple):
 def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) -> RowInputs:
     """The inputs of a table of rows (``spec.expand``'s columns), any mix of controllers and scenarios.
 
-    ``tuned`` rows (any variant of ``controllers.VARIANTS``) get ``tuned_gains``
+    ``tuned`` rows (any variant of ``laws.VARIANTS``) get ``tuned_gains``
     (or ``variant_gains[name]``); the others their law's defaults at their ``k_coup``.
     """
     variant_gains = dict(variant_gains or {})

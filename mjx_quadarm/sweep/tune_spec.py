@@ -33,7 +33,7 @@ class TuneSpec:
     the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
     [s] to ``horizon_s``. ``gradient``: ``reverse`` runs all windows of all vehicles side by side
     from the states of a forward reference rollout, re-anchored every ``reanchor_every`` steps
-    (``parallel_time``); ``forward`` differentiates the whole span exactly (``jax.jacfwd``).
+    (``tune.windows``); ``forward`` differentiates the whole span exactly (``jax.jacfwd``).
     ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
     ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
     ``front``: swing weights, one tuning each (``weightings``), the best on validation kept.

@@ -80,7 +80,7 @@ def torques(ex: Excitation, t):
 
 def make_flight(plant, n_steps: int):
     """``flight(plant_params, model, ex) -> Record`` of ``n_steps`` steps (stacked along axis 0), flown
-    on the sweep's closed loop (``loop.Loop``) with the excitation as its reference and input offset."""
+    on the sweep's closed loop (``closed_loop.Loop``) with the excitation as its reference and input offset."""
     law_i = LAWS.index("pd")
 
     def flight(pp: PlantParams, model: VehicleParams, ex: Excitation):

@@ -1,4 +1,4 @@
-"""The tuner's optimizer loop: optax steps on a ``parallel_time`` objective, re-anchored every few steps.
+"""The tuner's optimizer loop: optax steps on a ``tune.windows`` objective, re-anchored every few steps.
 
 ``optimize(objective, anchor, raw0, optimizer, n_steps, reanchor_every)`` evaluates the objective
 at the start and after each update (``n_steps + 1`` evaluations). ``anchor(raw)`` runs the forward

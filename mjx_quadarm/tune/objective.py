@@ -2,7 +2,7 @@
 
 Gradient descent works on unconstrained reals ``TunableParams``; ``to_gains`` maps them to
 ``MCGGains`` that satisfy, for every value of the reals, the stability conditions of the paper's
-Assumption 2 / Table 2 (our reading, in the units of ``controllers.MCGGains``):
+Assumption 2 / Table 2 (our reading, in the units of ``laws.MCGGains``):
 
 - position: ``K_P,p > 0`` and ``K_D,p >= 2 sqrt(K_P,p)`` element-wise (gains per unit mass,
   1/s^2 and 1/s, so this is "overdamped");
@@ -138,7 +138,7 @@ def make_gain_loss(plant, mode: str, scenario: str, window_steps: int, n_windows
     """``loss(gains, plant_params, model, sp) -> (loss, term means)`` for one vehicle and its mcg gains.
 
     The mcg law with swing ``mode`` flies the scenario on the sweep's own closed loop
-    (``loop.Loop``) from its start: ``start_steps`` steps forward with no gradient and no loss
+    (``closed_loop.Loop``) from its start: ``start_steps`` steps forward with no gradient and no loss
     (the take-off the tuning should not be about), then ``n_windows`` windows of ``window_steps``
     steps. The state is carried from window to window with its gradient stopped (truncated
     backpropagation), and each step is rematerialized in the backward pass (``jax.checkpoint``), so

@@ -1,11 +1,11 @@
 """``quadarm tune``: gradient-based tuning of the mcg gains in parallel time, and its held-out evaluation.
 
 A spec's ``[tune]`` section (``spec.TuneSpec``) says what to train on. ``tune`` builds the training
-fleet (training points x Monte-Carlo seeds, ``parallel_time.make_fleet``), compiles the objective
-once (``parallel_time.Windows``: reverse mode over truncated windows anchored on a forward
+fleet (training points x Monte-Carlo seeds, ``windows.make_fleet``), compiles the objective
+once (``windows.Windows``: reverse mode over truncated windows anchored on a forward
 reference rollout, all windows of all vehicles in one batch; or forward mode over the whole span),
 and runs optax's clipped Adam (``descent.optimize``) through the stability-preserving
-parameterization (``tuning.to_gains``: every iterate satisfies Assumption 2). With a front
+parameterization (``objective.to_gains``: every iterate satisfies Assumption 2). With a front
 (``tune.front``: several swing weights) it tunes once per weighting on the same compiled objective
 (the weights are an argument), flies every weighting's gains and Table 4's on *validation* pairs
 (the training points on the first ``VALIDATION_SEEDS`` training vehicles, on the sweep's plant with its noise:

@@ -1,10 +1,10 @@
 """The tuner's objective in parallel time: truncated windows anchored on a forward reference rollout.
 
-A sequential truncated-backpropagation loss (``tuning.make_gain_loss``) flies its windows one after
+A sequential truncated-backpropagation loss (``objective.make_gain_loss``) flies its windows one after
 the other, so a GPU waits on ``horizon / dt`` dependent steps of a tiny batch. Here:
 
 1. ``Windows.anchors``: a forward reference rollout of every training vehicle with the current
-   gains (no gradient) records the closed loop's carry (``loop.Carry``) at every window's start;
+   gains (no gradient) records the closed loop's carry (``closed_loop.Carry``) at every window's start;
 2. ``Windows.reverse``: every window of every vehicle runs side by side in one ``vmap`` batch from
    its anchor, with the gradient through the window only (reverse mode, ``jax.checkpoint`` per
    step), so the dependent chain is one window long.
@@ -15,7 +15,7 @@ slightly older gains. ``Windows.forward`` is the alternative with no truncation:
 (``jax.jacfwd``, one tangent per tuned real) through the whole span of each vehicle, the exact
 gradient of the full loss with no backward pass and no stored activations.
 
-The loop is the sweep's own (``loop.Loop``); the mcg law and its swing mode are fixed when traced
+The loop is the sweep's own (``closed_loop.Loop``); the mcg law and its swing mode are fixed when traced
 (one branch); the loss weights are an argument, so one compiled objective serves every weighting
 of a Pareto front. Guard: a window (reverse) or vehicle (forward) whose loss or gradient is not
 finite is left out of the mean and counted (``Estimate.n_bad``) instead of poisoning the step.
@@ -43,7 +43,7 @@ class Fleet(NamedTuple):
     """The training vehicles (leading axis: vehicles).
 
     pp: the perturbed true plants (``PlantParams``); model: the controllers' model, the grid
-    point's nominal vehicle; scenario: int32 index of ``trajectories.SCENARIOS``; sp: its
+    point's nominal vehicle; scenario: int32 index of ``scenarios.SCENARIOS``; sp: its
     ``ScenarioParams`` (speed [m/s], accel [m/s^2]).
     """
 
@@ -75,7 +75,7 @@ class Estimate(NamedTuple):
     """The objective at one set of reals: means over the finite windows (or vehicles)."""
 
     loss: jnp.ndarray  # weighted loss [-]
-    terms: jnp.ndarray  # (4,) unweighted term means (``tuning.LossWeights`` order)
+    terms: jnp.ndarray  # (4,) unweighted term means (``objective.LossWeights`` order)
     grads: TunableParams  # d loss / d reals
     n_bad: jnp.ndarray  # int32: windows (vehicles) left out as not finite
 
@@ -107,7 +107,7 @@ class Windows:
     or loss (take-off), then ``n_windows`` windows of ``window_steps`` control periods.
 
     ``template``: the gains that are not tuned; ``bound_model``: the vehicle whose mass and inertia
-    set the parameterization's bounds (``tuning.to_gains``), the same for every vehicle.
+    set the parameterization's bounds (``objective.to_gains``), the same for every vehicle.
     ``scenario``: the fleet's one scenario (an index, fixed when traced: one reference branch, a
     third of the compile time on the CPU), or None to fly each vehicle's ``Fleet.scenario``.
     """
