@@ -187,7 +187,7 @@ def _arm_lines(rows: pd.DataFrame, figures: list[Path]) -> list[str]:
     lines += ["", *markdown_lines(show.rename(columns={
         "l2": "l2 [m]", "m2": "m2 [kg]", "tau_arm_max": "τ max [N·m]", "hover_margin": "thrust / weight",
         "swing_reduction": "max-swing reduction [%]", "settling_reduction": "settling reduction [%]",
-        "max_alpha2_rad": "coop max |α2| [rad]", "max_tau_nm": "coop max |τ| [N·m]", "exits": "not ok (both modes)",
+        "max_alpha2_rad": "coop max \\|α2\\| [rad]", "max_tau_nm": "coop max \\|τ\\| [N·m]", "exits": "not ok (both modes)",
         "pairs": "pairs used"})), ""]
     lines += [f"![{f.stem}](figures/{f.name})" for f in figures] + [""]
     return lines
