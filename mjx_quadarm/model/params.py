@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -151,12 +152,15 @@ def scale_vehicle(nominal: VehicleParams, factors) -> VehicleParams:
 def with_links(nominal: VehicleParams, l1, l2, m1, m2) -> VehicleParams:
     """``nominal`` with arm links of lengths ``l1, l2`` [m] and masses ``m1, m2`` [kg], each link's
     inertia scaled as a uniform rod's: ``I_xx, I_yy`` with ``m l^2`` (about the centre of mass,
-    across the link), ``I_zz`` with ``m`` (along it). NumPy, on the host: lengths and masses of
-    shape ``(..., 1)`` give inertias of shape ``(..., 3)``."""
+    across the link), ``I_zz`` with ``m`` (along it). Lengths and masses of shape ``(...)`` give
+    inertias of shape ``(..., 3)``. NumPy inputs stay NumPy (the sweep computes its designs on the
+    host in float64, so Table 3's link is Table 3's to the bit); JAX inputs stay JAX (the
+    sensitivities differentiate through it)."""
+    xp = jnp if any(isinstance(x, jax.Array) for x in (l1, l2, m1, m2)) else np
 
     def scaled(I, m, l, m0, l0):
         across = (m / m0) * (l / l0) ** 2
-        return I * np.concatenate([across, across, m / m0], axis=-1)
+        return xp.asarray(I) * xp.stack([across, across, m / m0], axis=-1)
 
     return nominal._replace(l1=l1, l2=l2, m1=m1, m2=m2,
                             I1=scaled(nominal.I1, m1, l1, nominal.m1, nominal.l1),

@@ -17,8 +17,10 @@ import itertools
 import math
 from typing import NamedTuple
 
+from mjx_quadarm.control.laws import law_of
 from mjx_quadarm.core import spec_fields as F
 from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.model.params import nominal_params
 
 KEYS = ("l1", "l2", "m1", "m2", "tau_arm_max", "T_j", "alpha2_range", "alpha2_guard")
@@ -118,10 +120,11 @@ def parse_sensitivity(t, path: str = "sensitivity") -> SensitivityPoint:
         raise SpecError(f"{path}: must be a table [sensitivity]")
     d = SensitivityPoint()
     F.check_keys(t, path, set(d._fields))
-    if t.get("scenario", d.scenario) not in ("step", "figure8", "square", "accel_brake"):
-        raise SpecError(f"{path}.scenario: unknown scenario {t['scenario']!r}")
-    if t.get("mode", d.mode) not in ("none", "arm", "uav", "coop"):
-        raise SpecError(f"{path}.mode: unknown swing mode {t['mode']!r}; choose from none, arm, uav, coop")
+    scenarios, modes = [s.value for s in traj.Scenario], law_of("mcg").modes
+    if t.get("scenario", d.scenario) not in scenarios:
+        raise SpecError(f"{path}.scenario: unknown scenario {t['scenario']!r}; choose from {', '.join(scenarios)}")
+    if t.get("mode", d.mode) not in modes:
+        raise SpecError(f"{path}.mode: unknown swing mode {t['mode']!r}; choose from {', '.join(modes)}")
     if t.get("plant", d.plant) != "rigid":
         raise SpecError(f"{path}.plant: only the rigid plant is differentiable (the tendon's slack is not)")
     vals = {k: F.nonneg(t.get(k, getattr(d, k)), f"{path}.{k}")

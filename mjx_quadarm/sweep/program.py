@@ -139,7 +139,7 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
               rows["n_steps"].to_numpy(np.int32))
     acc = np.asarray([estimation.ACCELERATIONS.index(a) if a else 0 for a in rows.get("rls_acceleration", [""] * n)],
                      np.int32)
-    links = with_links(nominal_params().vehicle, *(col(k)[:, None] for k in ("l1", "l2", "m1", "m2")))
+    links = with_links(nominal_params().vehicle, *(col(k) for k in ("l1", "l2", "m1", "m2")))
     inertias = {"I1": np.asarray(links.I1, float_dtype()), "I2": np.asarray(links.I2, float_dtype())}
     return RowInputs(rows["seed"].to_numpy(np.int32), f32("m_p"), f32("l_p"), factors, row, acc,
                      DesignInputs(*(inertias[k] if k in inertias else f32(k) for k in DesignInputs._fields)))

@@ -34,7 +34,7 @@ from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.loop.closed_loop import Loop, Row, default_extras
 from mjx_quadarm.loop.loss import loss_terms
 from mjx_quadarm.loop.rollout import n_steps_for
-from mjx_quadarm.model.params import PlantParams, nominal_params
+from mjx_quadarm.model.params import PlantParams, nominal_params, with_links
 from mjx_quadarm.plant.mjx_plant import Plant
 from mjx_quadarm.sweep.design import SensitivityPoint
 
@@ -62,8 +62,8 @@ def make_measures(point: SensitivityPoint, plant: Plant | None = None, dtype=jnp
 
     def measures(theta):
         l2, tau, mp, lp, k = (theta[i] for i in range(5))
-        s = l2 / v0.l2  # link 2 of the same section: mass with its length, inertia as a rod's
-        v = v0._replace(l2=l2, m2=v0.m2 * s, I2=v0.I2 * jnp.stack([s**3, s**3, s]), mp=mp, lp=lp)
+        # link 2 of the same section: its mass with its length, its inertia as a rod's
+        v = with_links(v0, v0.l1, l2, v0.m1, v0.m2 * l2 / v0.l2)._replace(mp=mp, lp=lp)
         pp = PlantParams(v, nominal.actuator._replace(tau_joint_max=tau))
         row = Row(law, mode, False, scen, sp, {"mcg": gains0._replace(k_coup=k)}, jnp.int32(n_total))
         extras = default_extras(dtype)
