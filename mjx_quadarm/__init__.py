@@ -1,19 +1,56 @@
 """mjx_quadarm: batched MJX simulation of a quadrotor with a 2-DOF arm and a cable-suspended payload.
 
-Importing the package adds ``--xla_cpu_multi_thread_eigen=false`` to ``XLA_FLAGS`` unless the
-user's flags already set ``xla_cpu_multi_thread_eigen`` (SPEC section 9): on small CPU machines
-XLA's CPU backend can hang on vmapped MJX batches without it, and runs faster with it. Other
-flags the user sets (``--xla_force_host_platform_device_count=4``, say) are kept beside it. The
-flag only concerns XLA's CPU backend; on a GPU it changes nothing. It takes effect only if JAX
+Importing the package sets two XLA CPU flags in ``XLA_FLAGS`` (SPEC section 9), each unless the
+user's flags already name it; other flags the user sets are kept beside them:
+
+- ``--xla_cpu_multi_thread_eigen=false``: on small CPU machines XLA's CPU backend can hang on
+  vmapped MJX batches without it, and runs faster with it;
+- ``--xla_force_host_platform_device_count=N``, N the cores this process may use
+  (``os.sched_getaffinity`` and a cgroup CPU quota, ``usable_cores``): one CPU device per core,
+  so a sweep shards its batch over every core of a workstation (``--devices N`` uses fewer).
+
+Both only concern XLA's CPU backend; on a GPU they change nothing. They take effect only if JAX
 has not started yet.
 """
 
 import os as _os
 
 _EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
-_flags = _os.environ.get("XLA_FLAGS", "")
-if "xla_cpu_multi_thread_eigen" not in _flags:
-    _os.environ["XLA_FLAGS"] = f"{_flags} {_EIGEN_FLAG}".strip()
+_DEVICES_FLAG = "xla_force_host_platform_device_count"
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on: its affinity mask, capped by a cgroup CPU quota
+    (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us / cpu.cfs_period_us``; a fractional quota rounds down, at least 1)."""
+    n = len(_os.sched_getaffinity(0)) if hasattr(_os, "sched_getaffinity") else (_os.cpu_count() or 1)
+    for path, read in (("/sys/fs/cgroup/cpu.max", lambda t: t.split()[:2]),
+                       ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", None)):
+        try:
+            if read is not None:
+                quota, period = read(open(path).read())
+            else:
+                quota = open(path).read().strip()
+                period = open("/sys/fs/cgroup/cpu/cpu.cfs_period_us").read().strip()
+        except (OSError, ValueError):
+            continue
+        if quota not in ("max", "-1") and int(period) > 0:
+            n = min(n, max(1, int(quota) // int(period)))
+        break
+    return max(1, n)
+
+
+def _set_xla_flags() -> None:
+    flags = _os.environ.get("XLA_FLAGS", "")
+    extra = []
+    if "xla_cpu_multi_thread_eigen" not in flags:
+        extra.append(_EIGEN_FLAG)
+    if _DEVICES_FLAG not in flags:
+        extra.append(f"--{_DEVICES_FLAG}={usable_cores()}")
+    if extra:
+        _os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
+
+
+_set_xla_flags()
 
 __version__ = "0.1.0"
 

@@ -288,12 +288,14 @@ def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n
 def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mode: str = "coop",
           n_steps: int | None = None, repeats: int = 2, cpu_baseline: bool = True, cpu_batches=None,
           cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print,
-          proxies_only: bool = False):
+          proxies_only: bool = False, proxy_batches=None):
     """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot.
 
     Every closed-loop and physics row carries the cost proxies of its step (``step_proxies``:
     flops and bytes per vehicle-step, fusions, custom calls, while loops, carry bytes);
-    ``proxies_only`` records them without timing (rates NaN, no CPU baseline)."""
+    ``proxies_only`` records them without timing (rates NaN, no CPU baseline). ``proxy_batches``
+    limits the proxies to those batch sizes (each costs two compiles of its own; on a GPU the
+    default is the smallest batch only, since the counts per vehicle-step hardly move with it)."""
     import jax
     import mujoco
 
@@ -305,6 +307,8 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
     batches = tuple(batches or (GPU_BATCHES if on_gpu else CPU_BATCHES))
     n_steps = n_steps or (1000 if on_gpu else 200)
     cpu_batches = tuple(cpu_batches or ((1024,) if on_gpu else (64,)))
+    if proxy_batches is None:
+        proxy_batches = (min(batches),) if on_gpu and not proxies_only else batches
     common = {"controller": f"{controller}/{mode}", "device": f"{dev.platform}:{dev.device_kind}",
               "cpu": cpu_model(), "n_cpu": os.cpu_count(), "jax_version": jax.__version__,
               "mujoco_version": mujoco.__version__, "package_version": __version__,
@@ -314,7 +318,7 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
         plant = Plant(plant_name)
         for b in batches:
             try:
-                prox = step_proxies(plant, plant_name, controller, mode, b)
+                prox = step_proxies(plant, plant_name, controller, mode, b) if b in proxy_batches else {}
             except Exception as e:  # out of memory at the largest batches: record and go on
                 progress(f"{plant_name:6s} proxies      batch {b:>7d}: failed ({type(e).__name__})")
                 prox = {}
@@ -391,7 +395,8 @@ def proxy_table(df):
     rows = []
     for (plant, b), g in df[df["kind"].isin(["closed_loop", "physics_mjx"])].groupby(["plant", "batch"]):
         k = g.set_index("kind")
-        if not {"closed_loop", "physics_mjx"} <= set(k.index) or "flops_per_vstep" not in k:
+        if not {"closed_loop", "physics_mjx"} <= set(k.index) or "flops_per_vstep" not in k \
+                or k["flops_per_vstep"].isna().all():  # no proxies measured at this batch
             continue
         c, p = k.loc["closed_loop"], k.loc["physics_mjx"]
         rows.append({"plant": plant, "batch": b, "flops closed": c["flops_per_vstep"], "flops physics": p["flops_per_vstep"],

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from mjx_quadarm.analysis.summary import format_table, summary
+from mjx_quadarm import supervisor
 from mjx_quadarm.core import interrupt
 from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.plant.versions import MujocoPairError, check_mujoco_pair
@@ -76,10 +77,10 @@ def _cmd_sweep(args) -> int:
     from mjx_quadarm.sweep import engine
     from mjx_quadarm.sweep.store import MANIFEST
 
-    if args.coordinator or args.num_processes is not None or args.process_id is not None:
-        engine.init_distributed(args.coordinator, args.num_processes, args.process_id)
-    else:
-        engine.init_distributed()  # from QUADARM_* variables, if set
+    try:  # several processes: process 0 owns the folder, the others wait for it (sweep.hosts)
+        engine.init_distributed(args.coordinator, args.num_processes, args.process_id, args.cluster)
+    except SpecError as e:
+        raise UsageError(str(e)) from None
     engine.enable_compile_cache()
     interrupt.install(f"interrupted; finished chunks are kept under {args.out}; rerun the same command to resume")
     try:
@@ -210,11 +211,34 @@ def _ints(text: str, field: str) -> tuple[int, ...]:
     return vals
 
 
+def _cmd_scaling(args) -> int:
+    from mjx_quadarm import scaling
+    from mjx_quadarm.core.errors import SpecError
+    from mjx_quadarm.sweep.spec import load
+
+    layouts = [x.strip() for x in args.layouts.split(",") if x.strip()] if args.layouts else None
+    try:
+        load(args.scaling_spec)  # a bad spec is one line here, not in every child
+        for lay in layouts or []:
+            scaling.parse_layout(lay)
+        df = scaling.scaling(args.scaling_spec, layouts, args.out)
+    except SpecError as e:
+        raise UsageError(str(e)) from None
+    cols = ["layout", "rollouts", "wall_s", "compile_s", "simulating_s", "rollouts_per_s_wall", "steps_per_s_wall",
+            "steps_per_s_simulating"]
+    print(format_table(df[cols]))
+    print(f"wrote {args.out}/scaling.parquet, scaling.png")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from mjx_quadarm import bench
     from mjx_quadarm.sweep.engine import enable_compile_cache
     from mjx_quadarm.control.laws import check_mode, law_of
     from mjx_quadarm.plant.mjcf import PlantKind
+
+    if args.scaling:
+        return _cmd_scaling(args)
 
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
@@ -227,13 +251,15 @@ def _cmd_bench(args) -> int:
         raise UsageError(str(e)) from None
     batches = _ints(args.batches, "batches") if args.batches else None
     cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
+    proxy_batches = _ints(args.proxy_batches, "proxy-batches") if args.proxy_batches else None
     for name in ("steps", "cpu_steps", "repeats", "workers"):
         v = getattr(args, name)
         if v is not None and v < 1:
             raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
     enable_compile_cache()
     df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
-                     cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only)
+                     cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only,
+                     proxy_batches=proxy_batches)
     per_batch, best = bench.ratios(df)
     print(format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
     print()
@@ -288,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--coordinator", default=None, help="multi-host: address host:port of process 0")
     p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    p.add_argument("--cluster", action="store_true",
+                   help="multi-host: take the processes from JAX's cluster detection (SLURM, Open MPI, Kubernetes)")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("tune", help="tune the mcg gains by gradient descent through MJX rollouts, then evaluate "
@@ -332,9 +360,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cpu-baseline", action="store_true", help="skip the MuJoCo-C baseline")
     p.add_argument("--proxies-only", action="store_true",
                    help="record the cost proxies of each step (flops, bytes, fusions per vehicle-step) without timing")
+    p.add_argument("--scaling", action="store_true",
+                   help="instead: one sweep (--scaling-spec) run by several process x device layouts, side by side "
+                        "(scaling.parquet and .png)")
+    p.add_argument("--scaling-spec", default="sweeps/scaling.toml",
+                   help="the sweep of --scaling (default sweeps/scaling.toml: quick.toml in 4 chunks)")
+    p.add_argument("--layouts", default=None,
+                   help="layouts of --scaling: PxD (processes x CPU devices) or gpu, comma-separated "
+                        "(default 1x1,1xN,Nx1 for N usable cores, and gpu if there is one)")
+    p.add_argument("--proxy-batches", default=None,
+                   help="comma-separated batches whose proxies are recorded (default: all on CPU, the smallest on GPU)")
     p.add_argument("--out", default="results/bench", help="output folder (default results/bench)")
     p.set_defaults(func=_cmd_bench)
     return parser
+
+
+def _multi_process(args) -> bool:
+    from mjx_quadarm.sweep import hosts
+
+    return hosts.requested(args.coordinator, args.num_processes, args.process_id, args.cluster)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -351,6 +395,10 @@ def main(argv: list[str] | None = None) -> int:
                 check_writable(args.out)
             except ValueError as e:
                 raise UsageError(str(e)) from None
+        if args.func is _cmd_sweep and _multi_process(args):
+            if not supervisor.is_worker():  # the runtime may abort a process: a supervisor says why
+                return supervisor.supervise(None if argv is None else list(argv), args.out)
+            supervisor.become_worker()
         return args.func(args)
     except UsageError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)

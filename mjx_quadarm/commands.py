@@ -17,7 +17,7 @@ from mjx_quadarm.analysis.sysid import write_sysid_report
 from mjx_quadarm.analysis.tables import build_tables, write_tables
 from mjx_quadarm.analysis.tuning import write_tuning_report
 from mjx_quadarm.core.provenance import write_parquet_atomic
-from mjx_quadarm.sweep import engine
+from mjx_quadarm.sweep import engine, hosts
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.spec import SweepSpec, load
@@ -39,20 +39,32 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
-    with lock(out) as out:  # the folder is this process's from the tuning to the last chunk
-        if spec.has_tuned and spec.tuned_gains is None and spec.tune is not None:
-            check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
-            # a finished tuning is always loaded (cheap): a chunk file that exists but is bad is rerun
-            # by the engine, and needs the gains too
-            if _missing_chunks(spec, out) or (out / tuner.TUNING_DIR / "tune.json").exists():
+    procs = hosts.processes(process_index, process_count)
+    tunes = spec.has_tuned and spec.tuned_gains is None and spec.tune is not None
+    tuned, sensed = procs.step("tuning"), procs.step("sensitivity")
+    with hosts.owned(out, procs) as out:  # process 0's, from the tuning to the last chunk (hosts)
+        if tunes and procs.first:
+            with procs.announcing(tuned):
+                check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
+                # a finished tuning is always loaded (cheap): a chunk file that exists but is bad is rerun
+                # by the engine, and needs the gains too
+                if _missing_chunks(spec, out) or (out / tuner.TUNING_DIR / "tune.json").exists():
+                    spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
+        elif tunes:
+            procs.wait(tuned)  # then the tuning is there to load (process 0 tuned only if work was left)
+            if (Path(out) / tuner.TUNING_DIR / "tune.json").exists():
                 spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
-        res = engine.sweep(spec, out, devices=devices, progress=progress, process_index=process_index,
-                           process_count=process_count)
-        if spec.sensitivity is not None and not (out / sensitivity.FILE).exists() and (process_index or 0) == 0:
-            t0 = time.perf_counter()
-            df = sensitivity.sensitivities(spec.sensitivity, progress=print if progress else None)
-            df["wall_time_s"] = time.perf_counter() - t0
-            write_parquet_atomic(df, out / sensitivity.FILE)
+        res = engine.sweep(spec, out, devices=devices, progress=progress, process_index=procs.index,
+                           process_count=procs.count)
+        if spec.sensitivity is not None and procs.first:
+            with procs.announcing(sensed):
+                if not (out / sensitivity.FILE).exists():
+                    t0 = time.perf_counter()
+                    df = sensitivity.sensitivities(spec.sensitivity, progress=print if progress else None)
+                    df["wall_time_s"] = time.perf_counter() - t0
+                    write_parquet_atomic(df, out / sensitivity.FILE)
+        elif spec.sensitivity is not None:
+            procs.wait(sensed)  # every process stays until process 0 is done (the runtime's exit barrier)
         return res
 
 

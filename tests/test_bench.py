@@ -32,3 +32,11 @@ def test_hlo_counts_and_the_proxy_table():
                               "carry_bytes_per_vehicle": 100.0}
     t = bench.proxy_table(pd.DataFrame([row("closed_loop", 3.0, 30.0), row("physics_mjx", 1.0, 10.0)]))
     assert t["bytes controller"].iloc[0] == 20.0 and t["flops closed"].iloc[0] == 3.0
+
+
+def test_scaling_refuses_a_bad_layout_in_one_line(tmp_path, capsys):
+    from mjx_quadarm import cli
+
+    assert cli.main(["bench", "--scaling", "--layouts", "1x1,3y1", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "layouts" in err[0] and "3y1" in err[0], err

@@ -6,6 +6,7 @@ from contextlib import nullcontext as _nullcontext
 import numpy as np
 import pytest
 
+import mjx_quadarm
 from mjx_quadarm import cli, validation
 
 
@@ -33,11 +34,12 @@ def test_xla_cpu_guard_is_added_beside_the_users_flags_unless_they_set_it():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     flags = lambda: subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,  # noqa: E731
                                    check=True).stdout.strip()
-    assert flags() == "--xla_cpu_multi_thread_eigen=false"
+    n = mjx_quadarm.usable_cores()
+    assert flags() == f"--xla_cpu_multi_thread_eigen=false --xla_force_host_platform_device_count={n}"
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"  # docs/sweeps.md's own example
     assert flags() == "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
     env["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=true"  # the user's explicit choice stays
-    assert flags() == "--xla_cpu_multi_thread_eigen=true"
+    assert flags() == f"--xla_cpu_multi_thread_eigen=true --xla_force_host_platform_device_count={n}"
 
 
 @pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)

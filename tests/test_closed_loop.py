@@ -35,25 +35,13 @@ def _assert_healthy(rows, results):
         assert r["tendon_stretch_max"] < 0.01 * l, ((m, l, s), r["tendon_stretch_max"])
 
 
-@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
-@pytest.mark.parametrize("controller,mode", CONTROLLERS)
-def test_figure8_extremes_do_not_diverge(tendon_plant, controller, mode):
-    """CI-sized: the hardest Table 8 corners at 1.5 m/s, the first 9 s (entry transient, first half loop)."""
-    rows = [(0.10, 0.50, 1.5), (0.50, 2.00, 1.5), (0.24, 1.15, 1.5)]
-    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows, n_steps=9000))
-
-
-@pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
-@pytest.mark.parametrize("controller,mode", [("pd", "none"), ("mcg", "coop")])
-def test_accel_brake_5ms_through_braking(tendon_plant, controller, mode):
-    rows = [(0.24, 2.00, 5.0), (0.50, 2.00, 5.0)]
-    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "accel_brake", rows, n_steps=12000))
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("controller,mode", CONTROLLERS)
 def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
-    """Issue acceptance: figure8 at 1.0/1.25/1.5 m/s for all nine pairs and accel_brake (Table 9 rows)."""
+    """Issue acceptance: figure8 at 1.0/1.25/1.5 m/s for all nine pairs and accel_brake (Table 9 rows).
+
+    (It covers the CI-sized subsets that ran before the slow tests ran in CI: the hardest Table 8
+    corners at 1.5 m/s over the first 9 s, and accel_brake at 5 m/s for pd and mcg/coop.)"""
     rows = [(m, l, s) for m, l in TABLE8_PAIRS for s in (1.0, 1.25, 1.5)]
     _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows))
     _assert_healthy(TABLE9_ROWS, _batch(tendon_plant, controller, mode, "accel_brake", TABLE9_ROWS))

@@ -53,7 +53,7 @@ def compile_program(plant, spec, sample, devices, batch, budget):
     return program.Compiled(None, None, batch, None, None, 0, 0.5, True)
 
 def run_chunk(comp, rows, spec, prov, out, chunk):
-    time.sleep(0.2)  # "simulating"
+    time.sleep(float(os.environ.get("QUADARM_FAKE_CHUNK_S", "0.2")))  # "simulating"
     df = rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True)
     df["rms_error_m"] = 0.01 * df["m_p"] + 1e-3 * df["seed"] + 1e-4 * df["row"]
     df["max_swing_deg"] = 10.0 * df["m_p"]

@@ -25,10 +25,10 @@ LAYERS = (
     ("control",),  # laws, arm channel, shaping, attitude, estimation, gains files
     ("loop",),  # the closed loop, scenarios, Monte-Carlo, metrics, loss terms, rollouts
     ("sysid",),  # identification and excitation flights
-    ("sweep",),  # spec, rows, plan, program, store, engine
+    ("sweep",),  # spec, rows, plan, program, store, hosts, engine
     ("tune",),  # objective, windows, descent, front, the [tune] run
     ("analysis",),  # tables, figures, reports from a sweep folder
-    ("one_run", "validation", "bench"),  # one row; the model checks; the benchmark
+    ("one_run", "validation", "bench", "scaling", "supervisor"),  # one row; model checks; benchmarks; multi-process supervisor
     ("commands",),  # the subcommands as functions, chaining the layers
     ("cli",),  # the quadarm command
 )

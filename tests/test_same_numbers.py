@@ -41,8 +41,8 @@ float64 does not help: under two code generations it differs by as much as float
 loop's switches amplify a last-bit difference of either precision), and its Monte-Carlo draws are
 not float32's, so it cannot be compared with rows that were stored in float32. The stored rows
 cannot be recomputed (they come from engines that no longer exist), so the test compares float32
-with them at ``RTOL`` = 2.5e-4 relative, 2.9x the largest spread measured (8.5e-5), with an absolute
-floor per unit for metrics near zero or made of differences (``FLOOR``). The margin is bounded from
+with them at ``row_tolerance.RTOL`` = 2.5e-4 relative, 2.9x the largest spread measured (8.5e-5), with an absolute
+floor per unit for metrics near zero or made of differences (``row_tolerance.FLOOR``). The margin is bounded from
 above by what the test must still see: a change of 1e-3 (relative) in one tuned gain moves the tuned
 row's metrics by at most 1.1e-4 (kp_pos[0]: rms_error_m), 5.1e-4 (kd_pos[0]: entry_max_error_m),
 6.7e-4 (kp_att[0]: max_yaw_deg), 1.3e-4 (swing_damping[0]: max_yaw_deg), 6.0e-4 (k_coup:
@@ -55,60 +55,23 @@ remeasures the table on a machine.
 
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 
 from mjx_quadarm.sweep import engine, program, spec
 
+import row_tolerance
+from row_tolerance import NOT_RESULTS  # noqa: F401  (tests/same_numbers_spread.py reads it here)
+
 pytestmark = pytest.mark.numbers  # .ci/run reruns these under --xla_cpu_max_isa=SSE4_2
 
 DATA = Path(__file__).parent / "data"
-RTOL = 2.5e-4  # 2.9x the largest spread measured across code generations and CPUs (docstring)
-RTOL_OUTSIDE_DOMAIN = 1e-2
-FLOOR = {"tendon_stretch_max": 2e-6, "_deg": 1e-4, "_m": 1e-6, "mp_hat": 1e-5, "_s": 1e-3, "_pct": 1e-3,
-         "_cm": 1e-4}  # absolute floors by column name, suffix or prefix (units in the column names)
-FLOOR_OUTSIDE_DOMAIN = {"tendon_stretch_max": 2e-5}
 KEY = ["experiment", "controller", "mode", "estimator"]
-NOT_RESULTS = {"baseline", "row", "wall_time_s", "chunk_wall_time_s", "chunk", "git_commit", "config_hash", "package_version",
-               "jax_version", "mujoco_version", "mjx_version", "device_kind", "n_devices"}
-
-
-def _floor(column: str) -> float:
-    for key, v in FLOOR.items():
-        if column == key or column.startswith(key) or column.endswith(key):
-            return v
-    return 0.0
-
-
-def _close(a, b, rtol, floor) -> np.ndarray:
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    both_nan = np.isnan(a) & np.isnan(b)
-    tol = np.maximum(rtol * np.maximum(np.abs(a), np.abs(b)), floor)
-    return both_nan | (np.abs(a - b) <= tol) | (a == b)
 
 
 def mismatches(before: pd.DataFrame, now: pd.DataFrame) -> list[str]:
-    """The result cells of ``now`` that differ from ``before`` beyond the tolerance, one line each."""
-    before = before.sort_values(KEY).reset_index(drop=True)
-    now = now.sort_values(KEY).reset_index(drop=True)
-    assert len(now) == len(before)
-    assert (now[KEY].to_numpy() == before[KEY].to_numpy()).all()
-    cols = [c for c in before.columns if c not in NOT_RESULTS]
-    assert set(cols) <= set(now.columns), set(cols) - set(now.columns)
-    rtol = np.where(before["status"] == "ok", RTOL, RTOL_OUTSIDE_DOMAIN)
-    bad = []
-    for c in cols:
-        a, b = before[c], now[c]
-        if pd.api.types.is_numeric_dtype(a) and not pd.api.types.is_bool_dtype(a):
-            floor = np.where(before["status"] == "ok", _floor(c), FLOOR_OUTSIDE_DOMAIN.get(c, _floor(c)))
-            ok = _close(a, b, rtol, floor)
-        else:
-            ok = ((a.isna() & b.isna()) | (a.astype(object) == b.astype(object)).fillna(False)).to_numpy(bool)
-        for i in np.flatnonzero(~ok):
-            bad.append(f"({before['experiment'][i]}, {before['controller'][i]}/{before['mode'][i]}) {c}: "
-                       f"{a[i]!r} before, {b[i]!r} now")
-    return bad
+    """The result cells of ``now`` that differ from ``before`` beyond the tolerance (``row_tolerance``)."""
+    return row_tolerance.mismatches(before, now, KEY)
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,11 @@ import pytest
 from mjx_quadarm import cli
 from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.sweep import engine, spec, store
+from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.control import laws as C
+
+import row_tolerance
 
 ROOT = Path(__file__).resolve().parents[1]
 # columns that describe how a row was computed, not what it is
@@ -125,6 +128,10 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     # table7: 3 controllers x 4 seeds; corners: 2 x 4 points x 1 seed; coupling: 2 speeds x 2 k_coup;
     # brake: 2 x 1 point x 2 seeds
     assert len(expand(quick)) == spec.n_rows(quick) == 16 + 8 + 4 + 4
+    scaling = spec.load(ROOT / "sweeps" / "scaling.toml")  # quick.toml's rows in 4 chunks (the scaling bench)
+    assert replace(scaling, name=quick.name, chunk_size=quick.chunk_size, source="").normalized() == \
+        replace(quick, source="").normalized()
+    assert len(plan_chunks(expand(scaling), scaling.chunk_size)) == 4
     paper = spec.load(ROOT / "sweeps" / "paper.toml")
     k = 5
     tuned = 32 * (1 + 9 + 6) + 8 * 25 + 8 * 5  # one tuned/coop row per point and seed in tables 7-9 and both grids
@@ -132,6 +139,13 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
         + tuned
     rows = expand(paper)
     assert len(rows) == spec.n_rows(paper) == expected
+    paper_cpu = spec.load(ROOT / "sweeps" / "paper_cpu.toml")  # paper.toml with the committed CPU tuning's gains
+    assert paper_cpu.tune is None and paper_cpu.tuned_gains is not None
+    cpu_rows = expand(paper_cpu)
+    same = [c for c in rows.columns if c != "k_coup"]  # tuned rows carry their gains' k_coup
+    pd.testing.assert_frame_equal(cpu_rows[same], rows[same])
+    assert replace(paper_cpu, name=paper.name, chunk_size=paper.chunk_size, source="", tune=None, gains_path=None,
+                   tuned_gains=None).normalized() == replace(paper, source="", tune=None).normalized()
     assert set(rows.loc[rows.controller == "pd", "k_coup"]) == {0.0}
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all() and paper.tune is not None
     assert sorted(set(rows.loc[(rows["mode"] == "coop") & (rows.controller == "mcg"), "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
@@ -323,10 +337,14 @@ def test_four_cpu_devices_give_the_rows_of_one(tmp_path, mc_reference):
     assert r.returncode == 0, r.stderr[-2000:]
     got = store.load_rows(out)
     assert set(got["n_devices"]) == {4} and set(ref["n_devices"]) == {1}
-    a, b = _results(got), _results(ref)
-    num = [c for c in a.columns if pd.api.types.is_float_dtype(a[c])]
-    pd.testing.assert_frame_equal(a.drop(columns=num), b.drop(columns=num))
-    np.testing.assert_allclose(a[num].to_numpy(float), b[num].to_numpy(float), rtol=1e-5, atol=1e-7)
+    # Not bit for bit: a row's float32 last bits depend on its lane (4 devices: batches of 2, one
+    # device: 8), so rows agree to the spread that the same-numbers method measures (row_tolerance)
+    bad = row_tolerance.mismatches(ref, got, ["row"])
+    assert not bad, "\n".join(bad[:20])
+    # the comparison sees a real change: one metric moved by 1e-3 (relative) in one row fails it
+    moved = ref.copy()
+    moved.loc[moved.index[0], "rms_error_m"] *= 1.001
+    assert row_tolerance.mismatches(moved, got, ["row"])
 
 
 @pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)

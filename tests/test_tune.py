@@ -135,17 +135,26 @@ def test_run_tuned_needs_a_gains_file_and_pd_refuses_one(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------- sweeps
 def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     """The `tuned` variant is the mcg law with the file's gains: Table 4's give the mcg rows bit for bit;
-    other gains give other rows, and the rows carry the file's k_coup."""
+    other gains give other rows, and the rows carry the file's k_coup.
+
+    Bit for bit holds for a row in the same lane of the same program: XLA's CPU code is
+    vectorized across the batch, so two identical rows side by side in one batch differ in their
+    last bits (tests/row_tolerance.py). Each row therefore flies alone (batch 1, one program)."""
     gains_file.write_gains(tmp_path / "t4.toml", C.mcg_gains(1.0), "coop")
-    s = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "t4.toml"')))
-    rows = engine.sweep(s, tmp_path / "a", progress=False).rows
-    m, t = rows[rows.controller == "mcg"], rows[rows.controller == "tuned"]
+    alone = lambda c: SPEC.replace('controllers = ["mcg/coop", "tuned/coop"]', f'controllers = ["{c}"]')  # noqa: E731
+    s_m = spec.load(_write(tmp_path, alone("mcg/coop"), "m.toml"))
+    s = spec.load(_write(tmp_path, alone("tuned/coop").replace("chunk_size = 4", 'chunk_size = 4\ngains = "t4.toml"')))
+    m = engine.sweep(s_m, tmp_path / "m", progress=False).rows
+    res = engine.sweep(s, tmp_path / "a", progress=False)
+    t = res.rows
+    assert res.n_programs == 0  # the mcg row's program, reused: the same arithmetic
     assert len(m) == len(t) == 1 and t["k_coup"].iloc[0] == 1.0
-    cols = [c for c in rows.columns if c not in NON_RESULT]
+    cols = [c for c in t.columns if c not in NON_RESULT | {"controller"}]
     pd.testing.assert_frame_equal(m[cols].reset_index(drop=True), t[cols].reset_index(drop=True))
 
     gains_file.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
-    s2 = spec.load(_write(tmp_path, SPEC.replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'), "s2.toml"))
+    s2 = spec.load(_write(tmp_path, alone("tuned/coop").replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'),
+                          "s2.toml"))
     assert store.spec_hash(s2) != store.spec_hash(s)  # the gains are part of the config
     t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
     assert t2["k_coup"].iloc[0] == pytest.approx(0.4)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 
 from mjx_quadarm.core.errors import SpecError
@@ -19,7 +20,7 @@ def check_writable(out: str | Path, what: str = "out") -> Path:
             break
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / f"_write-test.{os.getpid()}.tmp"
+        probe = out / f"_write-test.{socket.gethostname()}.{os.getpid()}.tmp"  # hosts may share the folder
         probe.write_text("")
         probe.unlink()
     except OSError as e:

@@ -16,7 +16,12 @@ mcg/coop at three (m_p, l_p) points, 10 s from the start): the payload stays wit
 the default solver's trajectory and the stretch within 2.4e-5 of l_p (as with the default), at
 twice the closed-loop rate on a CPU (docs/model.md, tests/test_plant.py); the constraint
 problem of one taut cable is solved in one Newton step, and the while loop of 100 iterations
-is gone (reverse mode works through it, SPEC 9). The rigid plant keeps MuJoCo's defaults.
+is gone (reverse mode works through it, SPEC 9). The rigid plant keeps MuJoCo's defaults, and so
+does the tendon plant under RK4 (the sysid flights): the (1, 4) evidence above was measured under
+Euler only, and under RK4 it is not accurate enough for eq. 38, which on noise-free flights then
+identified the link-1 mass 6.5 % off and two inertia combinations 15-16 % off (0.03 % and 0.2 %
+with MuJoCo's defaults, about the same with two Newton iterations: one is not enough there;
+docs/sysid.md).
 
 Parameters that MuJoCo derives at compile time for its constraint solver (``*_invweight0``)
 keep their nominal values when a sweep perturbs masses; they only scale the softness of the
@@ -68,7 +73,13 @@ class CompactState(NamedTuple):
     tau_joint: jnp.ndarray
 
 
-TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant by default (module docstring)
+def _local_device():
+    """This process's first device: MJX defaults to ``jax.devices()[0]``, which in a multi-process
+    run belongs to process 0 (another process cannot compute with arrays placed there)."""
+    return jax.local_devices()[0]
+
+
+TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant under Euler by default (module docstring)
 
 
 class Plant:
@@ -80,7 +91,7 @@ class Plant:
         self.kind = PlantKind(kind)
         nominal = nominal or nominal_params()
         self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator)
-        if self.kind is PlantKind.TENDON:
+        if self.kind is PlantKind.TENDON and self.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
             solver_iterations = TENDON_SOLVER[0] if solver_iterations is None else solver_iterations
             ls_iterations = TENDON_SOLVER[1] if ls_iterations is None else ls_iterations
         if solver_iterations is not None:
@@ -95,7 +106,7 @@ class Plant:
         self.joint_alpha2 = name(mujoco.mjtObj.mjOBJ_JOINT, "alpha2")
         self.arm_actuators = np.array([name(mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("tau_a1", "tau_a2")])
         self.site_payload = name(mujoco.mjtObj.mjOBJ_SITE, "payload")
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self.mjx_model = mjx.put_model(self.mj_model, device=_local_device())
 
     # ------------------------------------------------------------------ model and state maps
     def model(self, params: PlantParams) -> mjx.Model:
@@ -183,7 +194,7 @@ class Plant:
             model = self.model(params)
             dtype = model.body_mass.dtype
             qpos, qvel = self.q10_to_mj(params, q, qd)
-            data = mjx.make_data(model).replace(qpos=qpos.astype(dtype), qvel=qvel.astype(dtype))
+            data = mjx.make_data(model, device=_local_device()).replace(qpos=qpos.astype(dtype), qvel=qvel.astype(dtype))
             omega = jnp.asarray(omega_rotor, dtype=q.dtype) * jnp.ones(4, q.dtype)
             return PlantState(data, omega, jnp.zeros(2, q.dtype))
 
@@ -220,7 +231,7 @@ class Plant:
 
     def expand(self, params: PlantParams, c: CompactState) -> PlantState:
         """A full ``PlantState`` from a ``CompactState`` (zeros for what MuJoCo derives in the step)."""
-        data = mjx.make_data(self.model(params)).replace(qpos=c.data.qpos, qvel=c.data.qvel,
+        data = mjx.make_data(self.model(params), device=_local_device()).replace(qpos=c.data.qpos, qvel=c.data.qvel,
                                                         qacc_warmstart=c.data.qacc_warmstart, time=c.data.time)
         return PlantState(data, c.omega_rotor, c.tau_joint)
 

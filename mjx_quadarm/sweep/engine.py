@@ -12,7 +12,8 @@ refused. Tuned rows need their gains in the spec: ``commands.sweep`` (``quadarm 
 first when the spec has a ``[tune]`` section.
 
 Several processes (hosts) split the chunks: process ``i`` of ``n`` runs chunks ``c`` with
-``c % n == i`` on its own devices and writes its own files (``init_distributed``).
+``c % n == i`` on its own devices and writes its own files; process 0 owns the folder and the
+others wait for it through JAX's distributed runtime (``hosts``).
 """
 
 from __future__ import annotations
@@ -29,10 +30,12 @@ from tqdm import tqdm
 
 from mjx_quadarm.core import interrupt
 from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.core.outdir import check_writable
+from mjx_quadarm.sweep import hosts
 from mjx_quadarm.sweep import program as P
 from mjx_quadarm.sweep.plan import Chunk, plan_chunks
 from mjx_quadarm.sweep.spec import SweepSpec, load
-from mjx_quadarm.sweep.store import (check_out_for, chunk_path, finished_chunks, load_rows, lock, provenance,
+from mjx_quadarm.sweep.store import (check_out_for, chunk_path, finished_chunks, load_rows, provenance,
                                      remove_stale_temporaries, spec_hash, write_chunk)
 
 
@@ -62,19 +65,31 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         if not 1 <= devices <= len(local):
             raise SpecError(f"devices: {devices} requested, {len(local)} local devices present")
         local = local[:devices]
-    with lock(out) as out:
-        remove_stale_temporaries(out)
-        rows = check_out_for(spec, out, _rows)
+    procs = hosts.processes(process_index, process_count)
+    ready, done = procs.step("manifest"), procs.step("done")
+    with hosts.owned(out, procs) as out:
+        if procs.first:  # the folder's owner: temporaries, manifest; then the others may start
+            with procs.announcing(ready):
+                remove_stale_temporaries(out)
+                rows = check_out_for(spec, out, _rows)
+        else:
+            procs.wait(ready)
+            out = check_writable(out)
+            rows = check_out_for(spec, out, _rows)  # the manifest is there: only compared
         chunks = plan_chunks(rows, spec.chunk_size)
         h = spec_hash(spec)
-        pid = jax.process_index() if process_index is None else process_index
-        npr = jax.process_count() if process_count is None else process_count
-        done = finished_chunks(out, [c for c in chunks if c.index % npr == pid], h)
-        mine = [c for c in chunks if c.index % npr == pid and c.index not in done]
-        if mine and spec.has_tuned and spec.tuned_gains is None:
-            raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm sweep "
-                            "(mjx_quadarm.commands.sweep), which tunes first")
-        steps_done, sim_time, n_programs = _run_chunks(spec, rows, mine, h, local, out, progress)
+        with procs.finishing(done):
+            done_before = finished_chunks(out, [c for c in chunks if c.index % procs.count == procs.index], h)
+            mine = [c for c in chunks if c.index % procs.count == procs.index and c.index not in done_before]
+            if mine and spec.has_tuned and spec.tuned_gains is None:
+                raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm "
+                                "sweep (mjx_quadarm.commands.sweep), which tunes first")
+            steps_done, sim_time, n_programs = _run_chunks(spec, rows, mine, h, local, out, progress)
+        if procs.shared and procs.first:  # every chunk of the plan, whoever wrote it
+            missing = len(chunks) - len(finished_chunks(out, chunks, h))
+            if missing:
+                raise SpecError(f"out: {missing} of {len(chunks)} chunks missing after every process finished; "
+                                f"rerun the same commands to compute them")
     n_todo = int(sum(len(c.rows) for c in mine))
     return SweepResult(load_rows(out), len(rows), n_todo, time.perf_counter() - t_start, steps_done, sim_time,
                        n_programs)
@@ -147,23 +162,9 @@ def _progress(total: int, name: str, enabled: bool):
 
 
 def init_distributed(coordinator: str | None = None, num_processes: int | None = None,
-                     process_id: int | None = None) -> bool:
-    """Join a multi-host run through ``jax.distributed.initialize`` (before any JAX computation).
-
-    Arguments left ``None`` come from the environment (``QUADARM_COORDINATOR``,
-    ``QUADARM_NUM_PROCESSES``, ``QUADARM_PROCESS_ID``), or else from JAX's own cluster
-    detection (SLURM, Open MPI, Kubernetes, Cloud TPU). Returns whether it initialized.
-    """
-    env = os.environ
-    coordinator = coordinator or env.get("QUADARM_COORDINATOR")
-    if num_processes is None and "QUADARM_NUM_PROCESSES" in env:
-        num_processes = int(env["QUADARM_NUM_PROCESSES"])
-    if process_id is None and "QUADARM_PROCESS_ID" in env:
-        process_id = int(env["QUADARM_PROCESS_ID"])
-    if coordinator is None and num_processes is None and process_id is None:
-        return False
-    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
-    return True
+                     process_id: int | None = None, cluster: bool = False) -> bool:
+    """Join a multi-process sweep (``hosts.init_distributed``; kept here for the Python API)."""
+    return hosts.init_distributed(coordinator, num_processes, process_id, cluster)
 
 
 def enable_compile_cache() -> str | None:

@@ -1,0 +1,180 @@
+"""Several processes on one sweep folder through JAX's distributed runtime (sweep/hosts.py), on
+127.0.0.1 and a free port only; the default of one CPU device per usable core.
+
+The protocol tests run the real command line, supervisor, runtime, lock, manifest, chunk split and
+atomic writes with the compiled program replaced by test_faults' stand-in (a compile costs a
+minute on 2 cores and the physics is not what can break here); the slow test flies the real
+program and compares its rows with one process's."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import mjx_quadarm
+import row_tolerance
+from test_faults import _FAKE, SPEC
+from test_sweep import MC_SPEC  # the Monte-Carlo model on: 4 rows in 2 chunks, one per process
+
+ONE_DEVICE = "--xla_force_host_platform_device_count=1 --xla_cpu_multi_thread_eigen=false"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("QUADARM_")}
+    env.update(XLA_FLAGS=ONE_DEVICE, QUADARM_CACHE_DIR=os.environ.get("QUADARM_TEST_CACHE", ""),
+               QUADARM_HEARTBEAT_TIMEOUT_S="5", QUADARM_INIT_TIMEOUT_S="120")
+    env.update(extra)
+    return env
+
+
+def _cmd(fake: bool, args) -> list:
+    return [sys.executable, "-c", _FAKE, *args] if fake else [sys.executable, "-m", "mjx_quadarm.cli", *args]
+
+
+def _start(spec: Path, out: Path, n: int, fake: bool = True, port: int | None = None, **env) -> list:
+    port = port or _free_port()
+    procs = []
+    for i in range(n):
+        args = ["sweep", str(spec), "--out", str(out), "--no-progress", "--coordinator", f"127.0.0.1:{port}",
+                "--num-processes", str(n), "--process-id", str(i)]
+        procs.append(subprocess.Popen(_cmd(fake, args), env=_env(**env), stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True))
+    return procs
+
+
+def _wait(procs, timeout=600):
+    return [p.communicate(timeout=timeout) + (p.returncode,) for p in procs]
+
+
+def _one(spec: Path, out: Path, fake: bool = True):
+    p = subprocess.run(_cmd(fake, ["sweep", str(spec), "--out", str(out), "--no-progress"]), env=_env(),
+                       capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return pd.read_parquet(out / "rows").sort_values("row").reset_index(drop=True)
+
+
+def _results(df: pd.DataFrame) -> pd.DataFrame:
+    drop = {"wall_time_s", "chunk_wall_time_s", "git_commit"}
+    return df.sort_values("row").reset_index(drop=True)[[c for c in df.columns if c not in drop]]
+
+
+def _errors(stderr: str) -> list[str]:
+    return [ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("chunk ")
+            and "sweep program" not in ln]
+
+
+@pytest.fixture
+def spec(tmp_path) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(SPEC)  # 12 rows in 6 chunks of 2
+    return p
+
+
+def test_two_processes_share_one_folder_and_an_unrelated_third_is_refused(tmp_path, spec):
+    """Both processes finish the sweep on one folder, with every row exactly once and the rows of
+    one process; each wrote its own chunks; a third, unrelated invocation gets the lock's one line."""
+    want = _one(spec, tmp_path / "one")
+    out = tmp_path / "two"
+    procs = _start(spec, out, 2, QUADARM_FAKE_CHUNK_S="3")  # 9 s of "simulating" each: the third comes meanwhile
+    t0 = time.time()
+    while not (out / "manifest.json").exists() and time.time() - t0 < 120:
+        time.sleep(0.1)
+    third = subprocess.run(_cmd(True, ["sweep", str(spec), "--out", str(out), "--no-progress"]), env=_env(),
+                           capture_output=True, text=True, timeout=120)
+    results = _wait(procs)
+    for _, err, rc in results:
+        assert rc == 0, err[-3000:]
+    assert third.returncode == 2 and "in use by pid" in third.stderr, third.stderr
+    assert len(third.stderr.strip().splitlines()) == 1, third.stderr
+    got = pd.read_parquet(out / "rows")
+    assert got["row"].is_unique and len(got) == len(want) == 12
+    pd.testing.assert_frame_equal(_results(got), _results(want))
+    assert sorted(int(f.stem.split("-")[1]) for f in (out / "rows").glob("chunk-*.parquet")) == list(range(6))
+    for i, (_, err, _) in enumerate(results):  # process i computed the chunks c with c % 2 == i
+        assert sorted(int(ln.split()[1].rstrip(":")) for ln in err.splitlines() if ln.startswith("chunk ")) == \
+            [c for c in range(6) if c % 2 == i], err
+
+
+def test_process_0s_refusal_ends_every_process_with_its_line(tmp_path, spec):
+    """A folder of another spec: process 0 refuses it, and every process exits 2 with that one line."""
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.replace('name = "faults"', 'name = "other"'))
+    out = tmp_path / "out"
+    _one(other, out)
+    for _, err, rc in _wait(_start(spec, out, 2)):
+        assert rc == 2, err[-3000:]
+        lines = _errors(err)
+        assert len(lines) == 1 and "holds results of another spec" in lines[0], err
+
+
+@pytest.mark.parametrize("victim", [1, 0])
+def test_a_killed_process_stops_the_other_with_one_line_and_a_rerun_resumes(tmp_path, spec, victim):
+    """SIGKILL of one process (the coordinator, or not) mid-run: the other stops within the
+    heartbeat timeout (5 s here) with one line and exit 3, never a hang or the runtime's stack
+    trace; rerunning the same commands gives every row exactly once, as one process would."""
+    want = _one(spec, tmp_path / "one")
+    out = tmp_path / "out"
+    procs = _start(spec, out, 2)
+    first = out / "rows" / "chunk-00000.parquet"
+    t0 = time.time()
+    while not first.exists() and time.time() - t0 < 120:
+        time.sleep(0.05)
+    assert first.exists(), "no chunk within 120 s"
+    procs[victim].send_signal(signal.SIGKILL)
+    t_kill = time.time()
+    other = procs[1 - victim]
+    _, err = other.communicate(timeout=120)
+    stopped_s = time.time() - t_kill
+    procs[victim].communicate(timeout=60)
+    assert other.returncode == 3, (other.returncode, err[-3000:])
+    assert stopped_s < 60, stopped_s
+    lines = _errors(err)
+    assert len(lines) == 1 and lines[0].startswith("quadarm: error: sweep: this process stopped"), err
+    assert "rerun the same commands" in lines[0]
+    for _, e, rc in _wait(_start(spec, out, 2)):
+        assert rc == 0, e[-3000:]
+    got = pd.read_parquet(out / "rows")
+    assert got["row"].is_unique
+    pd.testing.assert_frame_equal(_results(got), _results(want))
+    assert not list((out / "rows").glob("*.tmp")) and not list(out.glob("_*.tmp"))
+
+
+def test_every_usable_core_is_a_cpu_device_by_default(tmp_path):
+    """No device count in XLA_FLAGS: one CPU device per usable core; a count the user sets wins."""
+    code = "import mjx_quadarm, jax; print(len(jax.local_devices()))"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert int(n) == mjx_quadarm.usable_cores() == len(os.sched_getaffinity(0))
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+    n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert int(n) == 3
+
+
+@pytest.mark.slow  # three compiles of the real program (two processes side by side, one alone)
+def test_two_processes_fly_the_rows_of_one(tmp_path):
+    """The real program split over 2 processes x 1 device gives one process's rows (within the
+    float32 spread: row_tolerance) and the same Monte-Carlo draws exactly (keys of the base seed and the row's seed)."""
+    spec = tmp_path / "mh.toml"
+    spec.write_text(MC_SPEC)
+    want = _one(spec, tmp_path / "one", fake=False)
+    out = tmp_path / "two"
+    for _, err, rc in _wait(_start(spec, out, 2, fake=False), timeout=1200):
+        assert rc == 0, err[-3000:]
+    got = pd.read_parquet(out / "rows").sort_values("row").reset_index(drop=True)
+    assert got["row"].is_unique and len(got) == len(want) == 4
+    bad = row_tolerance.mismatches(want, got, ["row"])
+    assert not bad, "\n".join(bad[:20])
+    true_cols = [c for c in want.columns if c.startswith("true_")]
+    pd.testing.assert_frame_equal(got[true_cols], want[true_cols])
