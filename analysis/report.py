@@ -129,8 +129,10 @@ def claims(tables: dict[int, Table]) -> list[str]:
     return lines
 
 
-def write_report(sweep_dir: str | Path) -> Path:
-    """Tables (Markdown, CSV), figures (PNG) and ``REPORT.md`` under ``sweep_dir``."""
+def write_report(sweep_dir: str | Path, extra_claims: list[str] | None = None, extra: list[str] | None = None) -> Path:
+    """Tables (Markdown, CSV), figures (PNG) and ``REPORT.md`` under ``sweep_dir``. ``extra_claims``:
+    Markdown lines after the claims (``analysis.compare.comparison``: another folder's claims beside
+    these); ``extra``: lines at the end (a run's wall time, say)."""
     d = Path(sweep_dir)
     rows, manifest = load(d)
     tables = build_tables(rows, manifest)
@@ -154,6 +156,8 @@ def write_report(sweep_dir: str | Path) -> Path:
     lines += ["", "Our readings where the paper is silent, and the likely causes of the disagreements (gains the "
               "paper does not give, the arm's reach, the literal WLS that puts the correction on the platform), "
               "are in `docs/controllers.md`, claim by claim; the Monte-Carlo model is in `docs/sweeps.md`."]
+    if extra_claims:
+        lines += ["", *extra_claims]
     if design.has_design(rows):
         lines += ["", *design.section(rows, d)]
     lines += ["", "## Tables", ""]
@@ -164,6 +168,7 @@ def write_report(sweep_dir: str | Path) -> Path:
     lines += ["## All experiments", "", format_table(summary(rows)), "", "## Figures", ""]
     for f in figs:
         lines += [f"![{f.stem}](figures/{f.name})", ""]
+    lines += list(extra or [])
     path = d / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path

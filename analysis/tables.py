@@ -345,6 +345,18 @@ def expected_seeds(manifest: dict | None, experiment: str) -> int | None:
     return None
 
 
+def _with_table6_none(rows: pd.DataFrame, t7: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """Table 7's rows, with table6's mcg/none rows at 1.5 m/s on Table 7's points when table7 has none
+    of its own (``sweeps/paper.toml`` flies mcg/none once, in table6: the same setting, SPEC 5)."""
+    if ((t7["controller"] == "mcg") & (t7["mode"] == "none")).any() or "speed" not in rows:
+        return t7, 0
+    t6 = rows[(rows["experiment"] == "table6") & (rows["controller"] == "mcg") & (rows["mode"] == "none")
+              & np.isclose(rows["speed"].astype(float), 1.5) & (rows["scenario"] == "figure8")]
+    points = set(zip(t7["m_p"].round(6), t7["l_p"].round(6)))
+    t6 = t6[[p in points for p in zip(t6["m_p"].round(6), t6["l_p"].round(6))]]
+    return (pd.concat([t7, t6]), len(t6)) if len(t6) else (t7, 0)
+
+
 def build_tables(rows: pd.DataFrame, manifest: dict | None = None, paper: pd.DataFrame | None = None) -> list[Table]:
     """Every table whose experiment ``tableN`` is in ``rows``."""
     paper = load_paper() if paper is None else paper
@@ -354,9 +366,14 @@ def build_tables(rows: pd.DataFrame, manifest: dict | None = None, paper: pd.Dat
         r = rows[rows["experiment"] == name] if "experiment" in rows else rows.iloc[:0]
         if r.empty:
             continue
+        notes = []
+        if n == 7:
+            r, borrowed = _with_table6_none(rows, r)
+            if borrowed:
+                notes.append(f"The sweep's table7 has no mcg/none rows: its row is table6's mcg/none at 1.5 m/s "
+                             f"({borrowed} rollouts: the same scenario, point and seeds).")
         b = _Builder(n, r, paper, expected_seeds(manifest, name))
         display = fn(b)
-        notes = []
         if n == 9:
             notes.append("Each cell: ours (mean ± 95 % interval) and the paper's value in parentheses.")
         if n == 7:

@@ -95,8 +95,45 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile
 
 
+def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows: int = 2, start_steps: int = 150):
+    """The tuner's gradient (``tune.windows.Windows.reverse``: reverse mode through ``n_windows``
+    windows of ``window_steps`` steps per vehicle, mcg/coop on the figure-8, all side by side), per
+    vehicle-step of the windows; the anchoring forward rollout is not timed."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_quadarm.control import laws as C
+    from mjx_quadarm.core.numerics import precise
+    from mjx_quadarm.loop import montecarlo as mc
+    from mjx_quadarm.loop import scenarios as traj
+    from mjx_quadarm.model.params import nominal_params
+    from mjx_quadarm.tune import objective as T
+    from mjx_quadarm.tune.windows import Windows, make_fleet
+
+    nom = nominal_params()
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+    ref = f32(nom.vehicle)
+    tmpl = f32(T.project(C.mcg_gains(0.9), jax.tree_util.tree_map(np.asarray, nom.vehicle)))
+    raw = f32(T.from_gains(tmpl, ref))
+    scen = traj.SCENARIOS.index("figure8")
+    win = Windows(plant, "coop", start_steps, window_steps, n_windows, tmpl, ref, scenario=scen)
+    sp = traj.make_params("figure8", 1.5)
+    i = np.arange(batch)
+    fleet = make_fleet(nom.vehicle, nom.actuator, 0.10 + 0.40 * (i % 9) / 8, 0.50 + 1.50 * (i % 7) / 6,
+                       [scen] * batch, [1.5] * batch, [float(sp.accel)] * batch, i, 1, mc.Perturbation())
+    w = jnp.asarray([10.0, 10.0, 0.01, 100.0])
+    anchors = jax.jit(win.anchors)(raw, fleet)
+    t0 = time.perf_counter()
+    with precise():
+        compiled = jax.jit(win.reverse).lower(raw, w, fleet, anchors).compile()
+    t_compile = time.perf_counter() - t0
+    seconds = _time(lambda a: compiled(*a), (raw, w, fleet, anchors), repeats)
+    return batch * n_windows * window_steps / seconds, t_compile
+
+
 def physics_rate(plant, batch: int, n_steps: int, repeats: int):
-    """``mjx.step`` only, same batched model fields as the closed loop, constant hover thrust."""
+    """The plant's physics only (``mjx.step``; the model plant's RK4), same batched model fields as the
+    closed loop, constant hover thrust."""
     import jax
     import jax.numpy as jnp
 
@@ -110,10 +147,10 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
     def one(m_p, l_p):
         v = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), nominal.vehicle)._replace(mp=m_p, lp=l_p)
         pp = nominal._replace(vehicle=v)
-        state = plant._init_jit(pp, initial_q(), jnp.zeros(10), hover_omega(v, nominal.actuator))
+        state = plant.init(pp, initial_q(), jnp.zeros(10), hover_omega(v, nominal.actuator))
         ctrl = jnp.concatenate([rotor_thrusts(nominal.actuator, state.omega_rotor), jnp.zeros(2)])
         final, _ = jax.lax.scan(lambda s, _: (plant.step_wrench(pp, s, ctrl), None), state, None, length=n_steps)
-        return final.data.qpos
+        return plant.compact(final)
 
     fn = jax.vmap(one)
     args = jax.device_put((inp.m_p, inp.l_p))
@@ -181,7 +218,7 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
             pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
         c_phys = jax.jit(jax.vmap(physics)).lower(pp, state).compile()
     return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
-            "physics_mjx": _proxies(c_phys, batch, nbytes(state.data))}
+            "physics_mjx": _proxies(c_phys, batch, nbytes(state))}
 
 
 # ---------------------------------------------------------------------------------------------- CPU baseline
@@ -285,22 +322,23 @@ def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n
 
 
 # ---------------------------------------------------------------------------------------------- the bench
-def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mode: str = "coop",
+def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "mcg", mode: str = "coop",
           n_steps: int | None = None, repeats: int = 2, cpu_baseline: bool = True, cpu_batches=None,
           cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print,
-          proxies_only: bool = False, proxy_batches=None):
+          proxies_only: bool = False, proxy_batches=None, gradient: bool = False, gradient_steps: int = 200):
     """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot.
 
     Every closed-loop and physics row carries the cost proxies of its step (``step_proxies``:
     flops and bytes per vehicle-step, fusions, custom calls, while loops, carry bytes);
-    ``proxies_only`` records them without timing (rates NaN, no CPU baseline). ``proxy_batches``
+    ``proxies_only`` records them without timing (rates NaN, no CPU baseline). ``gradient`` adds the
+    tuner's reverse-mode gradient (``gradient_rate``: two windows of ``gradient_steps`` per vehicle). ``proxy_batches``
     limits the proxies to those batch sizes (each costs two compiles of its own; on a GPU the
     default is the smallest batch only, since the counts per vehicle-step hardly move with it)."""
     import jax
     import mujoco
 
     from mjx_quadarm import __version__
-    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.plant.registry import make_plant
 
     dev = jax.devices()[0]
     on_gpu = dev.platform != "cpu"
@@ -315,18 +353,20 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
               "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     records = []
     for plant_name in plants:
-        plant = Plant(plant_name)
+        plant = make_plant(plant_name)
         for b in batches:
             try:
                 prox = step_proxies(plant, plant_name, controller, mode, b) if b in proxy_batches else {}
             except Exception as e:  # out of memory at the largest batches: record and go on
                 progress(f"{plant_name:6s} proxies      batch {b:>7d}: failed ({type(e).__name__})")
                 prox = {}
-            for kind, fn in (("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps,
-                                                                      repeats)),
-                             ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))):
+            kinds = [("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps, repeats)),
+                     ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))]
+            if gradient:
+                kinds.append(("gradient", lambda: gradient_rate(plant, b, gradient_steps, repeats)))
+            for kind, fn in kinds:
                 p = prox.get(kind, dict.fromkeys(PROXY_COLUMNS, np.nan))
-                if prox:
+                if kind in prox:
                     progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {p['flops_per_vstep']:.3g} flops, "
                              f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
                              f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "
@@ -343,7 +383,7 @@ def bench(plants=("tendon", "rigid"), batches=None, controller: str = "mcg", mod
                 records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
                                 "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": error, **p})
                 _write_partial(records, out, on_gpu, proxies_only)  # what a call cut short still keeps
-        if cpu_baseline and not proxies_only:
+        if cpu_baseline and not proxies_only and hasattr(plant, "mj_model"):  # MuJoCo C: the MJCF plants
             for b in cpu_batches:
                 rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
                 progress(f"{plant_name:6s} {'cpu_mujoco_c':12s} batch {b:>7d}: {rate:.3g} steps/s ({nw} workers)")
@@ -379,7 +419,8 @@ def ratios(df):
             continue  # a batch of the CPU baseline alone
         rows.append({"plant": plant, "batch": b, "closed_loop": r.get("closed_loop", np.nan),
                      "physics_mjx": r.get("physics_mjx", np.nan),
-                     "closed/physics": r.get("closed_loop", np.nan) / r.get("physics_mjx", np.nan)})
+                     "closed/physics": r.get("closed_loop", np.nan) / r.get("physics_mjx", np.nan),
+                     **({"gradient": r["gradient"]} if "gradient" in r else {})})
     per_batch = pd.DataFrame(rows)
     best = df.groupby(["plant", "kind"])["steps_per_s"].max().unstack()
     if "cpu_mujoco_c" in best and "closed_loop" in best:
@@ -415,7 +456,7 @@ def plot_bench(df, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    styles = {"closed_loop": "-o", "physics_mjx": "--s", "cpu_mujoco_c": ":^"}
+    styles = {"closed_loop": "-o", "physics_mjx": "--s", "cpu_mujoco_c": ":^", "gradient": "-.x"}
     for (plant, kind), g in df.dropna(subset=["steps_per_s"]).groupby(["plant", "kind"]):
         g = g.sort_values("batch")
         ax.plot(g["batch"], g["steps_per_s"], styles.get(kind, "-"), label=f"{plant}: {kind}")

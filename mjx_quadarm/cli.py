@@ -194,10 +194,15 @@ def _cmd_heatmaps(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    from mjx_quadarm.analysis.compare import comparison
     from mjx_quadarm.analysis.report import write_report
 
     _load_dir(args.dir)
-    print(f"wrote {write_report(args.dir)}")
+    extra = None
+    if args.compare:
+        _load_dir(args.compare)
+        extra = comparison(args.dir, args.compare)
+    print(f"wrote {write_report(args.dir, extra_claims=extra)}")
     return 0
 
 
@@ -243,7 +248,7 @@ def _cmd_bench(args) -> int:
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
         if p not in {k.value for k in PlantKind}:
-            raise UsageError(f"plants: unknown plant {p!r}; choose from tendon, rigid")
+            raise UsageError(f"plants: unknown plant {p!r}; choose from {', '.join(k.value for k in PlantKind)}")
     try:
         law_of(args.controller)
         check_mode(args.controller, args.mode)
@@ -252,14 +257,14 @@ def _cmd_bench(args) -> int:
     batches = _ints(args.batches, "batches") if args.batches else None
     cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
     proxy_batches = _ints(args.proxy_batches, "proxy-batches") if args.proxy_batches else None
-    for name in ("steps", "cpu_steps", "repeats", "workers"):
+    for name in ("steps", "cpu_steps", "repeats", "workers", "gradient_steps"):
         v = getattr(args, name)
         if v is not None and v < 1:
             raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
     enable_compile_cache()
     df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
                      cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only,
-                     proxy_batches=proxy_batches)
+                     proxy_batches=proxy_batches, gradient=args.gradient, gradient_steps=args.gradient_steps)
     per_batch, best = bench.ratios(df)
     print(format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
     print()
@@ -299,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass", type=float, required=True, help="payload mass m_p [kg]")
     p.add_argument("--length", type=float, required=True, help="cable length l_p [m]")
     p.add_argument("--speed", type=float, default=None, help="path or cruise speed [m/s] (default per scenario)")
-    p.add_argument("--plant", default="tendon", help="tendon | rigid")
+    p.add_argument("--plant", default="tendon", help="tendon | rigid | model (the 10-DOF model itself)")
     p.add_argument("--horizon", type=float, default=None,
                    help="stop after this many seconds [s] (default: the end of the evaluation window)")
     p.add_argument("--out", required=True, help="output folder")
@@ -344,10 +349,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="write DIR/REPORT.md: tables, figures, the paper's claims against our numbers")
     p.add_argument("dir", help="sweep folder")
+    p.add_argument("--compare", default=None,
+                   help="another sweep folder: its claims beside these (do more seeds change the conclusions?)")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="closed-loop steps/s vs batch size, physics-only MJX and a MuJoCo-C CPU baseline")
-    p.add_argument("--plants", default="tendon,rigid", help="comma-separated plants (default: tendon,rigid)")
+    p.add_argument("--plants", default="tendon,rigid,model", help="comma-separated plants (default: tendon,rigid,model)")
+    p.add_argument("--gradient", action="store_true",
+                   help="also time the tuner's reverse-mode gradient (two windows of --gradient-steps per vehicle)")
+    p.add_argument("--gradient-steps", type=int, default=200, help="steps per gradient window (default 200)")
     p.add_argument("--batches", default=None, help="comma-separated batch sizes (default: 1k..256k on GPU, 16,64,128 "
                                                    "on CPU)")
     p.add_argument("--steps", type=int, default=None, help="steps per timed rollout (default 1000 GPU, 200 CPU)")

@@ -24,7 +24,7 @@ from mjx_quadarm.model.kinematics import swing_angle
 from mjx_quadarm.model.limits import L_P_MAX
 from mjx_quadarm.model.params import nominal_params, scale_vehicle, thrust_bounds
 from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sysid.pipeline import load_models
 
 RECORD_EVERY = 10  # steps between time-series samples (100 Hz at dt = 1 ms)
@@ -140,7 +140,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     window = effective_window(scenario, sp, horizon_s)
     n_active = n_steps_for(window[1], params.actuator.dt)
     n = n_active + (-n_active) % RECORD_EVERY
-    plant_obj = Plant(plant_kind, params)
+    plant_obj = make_plant(plant_kind, params)
     roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY,
                                 estimator=estimator))
     extras = default_extras(n_active)

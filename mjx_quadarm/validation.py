@@ -2,7 +2,7 @@
 
 Each check returns a ``Check(name, figure, bound, passed, detail)``; ``quadarm validate`` prints
 them as a table, and ``tests/`` asserts the same functions. Comparisons with MuJoCo run in
-float64 (``jax.enable_x64`` scoped to the check); plant-only checks run in the float32 that
+float64 (``core.numerics.float64``: ``jax.enable_x64`` scoped to the check); plant-only checks run in the float32 that
 sweeps use.
 """
 
@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_quadarm import plant_agreement
+from mjx_quadarm.core.numerics import float64
 from mjx_quadarm.model import dynamics as dyn, kinematics as kin
 from mjx_quadarm.model.params import PlantParams, nominal_params, thrust_bounds
 from mjx_quadarm.plant import actuators
@@ -67,7 +69,7 @@ def check_mass_and_gravity(n: int = 20, seed: int = 0, model_vehicle=None) -> li
 
     ``model_vehicle`` (default: nominal) is what the analytic side uses; a wrong one must fail.
     """
-    with jax.enable_x64(True):
+    with float64():
         params = nominal_params()
         plant = Plant("rigid", params)
         mv = params.vehicle if model_vehicle is None else model_vehicle
@@ -89,7 +91,7 @@ def check_mass_and_gravity(n: int = 20, seed: int = 0, model_vehicle=None) -> li
 
 def check_skew_symmetry(n: int = 20, seed: int = 1) -> Check:
     """``N = M_dot - 2C`` skew-symmetric: max |N + N^T| over random states."""
-    with jax.enable_x64(True):
+    with float64():
         v = nominal_params().vehicle
 
         @jax.jit
@@ -108,7 +110,7 @@ def check_energy(duration: float = 2.0, h: float = 1e-3, seed: int = 2) -> Check
     Drift is ``max_t |E(t) - E(0)|`` relative to the largest kinetic energy of the run (the
     potential energy's zero is arbitrary, so ``E(0)`` is no scale).
     """
-    with jax.enable_x64(True):
+    with float64():
         v = nominal_params().vehicle
         q, qd = (jnp.asarray(a[0]) for a in random_states(1, seed))
         u = jnp.zeros(6)
@@ -153,7 +155,7 @@ def constant_input_trajectories(duration: float = 2.0, h: float = 2.5e-4, seed: 
 
 def check_trajectory(duration: float = 2.0) -> Check:
     """Rigid MJX plant and analytic model keep the payload within 1 mm of each other."""
-    with jax.enable_x64(True):
+    with float64():
         p_mj, p_an = constant_input_trajectories(duration)
     err = np.max(np.linalg.norm(p_mj - p_an, axis=1))
     return _check("trajectory_vs_mujoco_m", err, 1e-3, f"max payload distance over {duration:g} s, constant input")
@@ -278,6 +280,21 @@ def check_batched_vs_looped() -> Check:
     return _check("batched_vs_looped_qpos", diff, 1e-5, "8 tendon plants, (m_p, l_p) batched vs one by one, 0.3 s")
 
 
+MODEL_PLANT_BOUND_M = {"float64": 1e-7, "float32": 2e-4}  # ~30x / ~17x the largest differences measured
+
+
+def check_model_plant(dtype_name: str = "float64", model_params=None) -> Check:
+    """The model plant against the rigid MJX plant, closed loop, every scenario, pd and mcg/coop, 10 s
+    (``plant_agreement``): the largest payload distance. Measured on a 2-core Intel Xeon: 3.5e-9 m in
+    float64, 1.2e-5 m in float32 (the float32 figure is rounding that the closed loop carries)."""
+    with float64(dtype_name == "float64"):
+        a = plant_agreement.agreement(jnp.dtype(dtype_name), 10.0, model_params)
+    worst = max(a.per_case, key=a.per_case.get)
+    return _check(f"model_plant_{dtype_name}_m", a.payload_m, MODEL_PLANT_BOUND_M[dtype_name],
+                  f"model vs rigid MJX plant, max payload distance, 4 scenarios x (pd, mcg/coop), 10 s "
+                  f"(worst {worst[0]} {worst[1]}; UAV {a.position_m:.2g} m, angles {a.angles_rad:.2g} rad)")
+
+
 CHECKS: dict[str, Callable[[], Check | list[Check]]] = {
     "mass_gravity": check_mass_and_gravity,
     "skew": check_skew_symmetry,
@@ -288,6 +305,8 @@ CHECKS: dict[str, Callable[[], Check | list[Check]]] = {
     "hover": check_hover,
     "thrust_clip": check_thrust_clipping,
     "batched": check_batched_vs_looped,
+    "model_plant": check_model_plant,
+    "model_plant_f32": lambda: check_model_plant("float32"),
 }
 
 

@@ -6,15 +6,18 @@ tests/test_sweep.py)."""
 
 import os
 
-import jax
 import pytest
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()  # before any backend starts
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()  # before the package (which sets its default) and any backend start
+
+from mjx_quadarm.core.numerics import float64  # noqa: E402  (after the flag above)
 
 
 @pytest.fixture
 def x64():
-    """float64 for the duration of one test (comparisons with MuJoCo); never enabled at import."""
-    with jax.enable_x64(True):
+    """float64 for the duration of one test (comparisons with MuJoCo); never enabled at import. JAX's
+    trace caches are cleared at its end (``core.numerics.float64``: a float64 trace of the loop
+    otherwise poisons later float32 traces in the same process)."""
+    with float64():
         yield

@@ -1,5 +1,7 @@
 """Tables 5-9, heatmaps and the report on a small synthetic dataset with known values."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -183,3 +185,16 @@ def test_tuned_rows_get_their_own_table_rows_and_paired_held_out_metrics():
     assert (b, t, n, lower) == (pytest.approx(0.2), pytest.approx(0.1), 3, 3) and change == pytest.approx(-50.0)
     assert summary["max_swing_deg"][1] == pytest.approx(15.0) and summary["new_divergences"] == 1
     assert set(metrics["controller"]) == {"pd", "mcg/coop (Table 4, k_coup 1)", "tuned/coop"}
+
+
+def test_the_claims_of_two_sweep_folders_side_by_side():
+    """``quadarm report DIR --compare OTHER``: one row per claim, and whether its verdict changed."""
+    from mjx_quadarm.analysis.compare import comparison
+
+    root = Path(__file__).resolve().parents[1] / "results"
+    lines = comparison(root / "quick", root / "claims")
+    assert lines[0].startswith("## The claims here against") and "(4 seeds)" in lines[2]
+    rows = {ln.split(" | ")[0].lstrip("| "): ln for ln in lines if ln.startswith("| ") and "---" not in ln}
+    assert rows["40–57 % peak-swing reduction vs pd"].endswith("| changed (partly → agrees) |")  # Table 6 only in claims
+    assert rows["44–70 % settling-time reduction"].endswith("| not measured in both |")  # quick has no table9
+    assert rows["22.8–28.8 % rms tracking-error reduction vs pd"].endswith("| same |")

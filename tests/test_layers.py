@@ -27,7 +27,8 @@ LAYERS = (
     ("sysid",),  # identification and excitation flights
     ("sweep",),  # spec, rows, plan, program, store, hosts, engine
     ("tune",),  # objective, windows, descent, front, the [tune] run
-    ("analysis",),  # tables, figures, reports from a sweep folder
+    ("analysis",),  # tables, figures, reports from a sweep folder (compare: claims of two folders)
+    ("plant_agreement",),  # the model plant against the rigid MJX plant in closed loop
     ("one_run", "validation", "bench", "scaling", "supervisor"),  # one row; model checks; benchmarks; multi-process supervisor
     ("commands",),  # the subcommands as functions, chaining the layers
     ("cli",),  # the quadarm command

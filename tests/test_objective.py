@@ -51,18 +51,18 @@ def test_map_is_differentiable():
     assert all(np.any(np.asarray(x) != 0) for x in grads)
 
 
-@pytest.mark.slow  # reverse mode through the float64 loop: about 5 min on 2 cores (CI's budget)
+@pytest.mark.slow  # reverse mode through the float64 loop (on the model plant, the tuner's default)
 def test_window_loss_gradient_matches_central_differences(x64):
-    """Float64, rigid plant, one window of 60 steps of the figure-8 take-off (mcg/coop).
+    """Float64, model plant, one window of 60 steps of the figure-8 take-off (mcg/coop).
 
     One window: with several, the gradient is the truncated one by design (the state's gradient
     is stopped between windows) and differs from the central differences of the full loss."""
     from mjx_quadarm.loop import scenarios as TR
     from mjx_quadarm.model.params import nominal_params
-    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.plant.registry import make_plant
 
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), nominal_params())
-    plant = Plant("rigid", nominal_params())
+    plant = make_plant("model")
     loss = T.make_window_loss(plant, "coop", "figure8", window_steps=60, n_windows=1,
                               weights=T.LossWeights(tracking=1.0, swing=1.0, effort=0.01, domain=100.0))
     template = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.mcg_gains(k_coup=0.5))

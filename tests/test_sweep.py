@@ -156,11 +156,12 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert len(front.tune.weightings) == 5 and replace(front.tune, front=()).normalized() == paper.tune.normalized()
     tp = spec.load(ROOT / "sweeps" / "tune_paper.toml")  # its tuning is the paper sweep's (out/.../tuning reusable)
     assert tuner.tune_hash(tp) == tuner.tune_hash(paper) and tp.experiments == front.experiments
-    tendon = spec.load(ROOT / "sweeps" / "tune_tendon_cpu.toml")  # tune.toml on the other training plant
-    assert tendon.tune.plant.value == "tendon" and replace(tendon.tune, plant=tune.tune.plant).normalized() \
-        == tune.tune.normalized()
-    assert (tendon.experiments, tendon.perturbation, tendon.base_seed) == (tune.experiments, tune.perturbation,
-                                                                            tune.base_seed)
+    for name, kind in (("tune_tendon_cpu", "tendon"), ("tune_model", "model")):  # tune.toml on other training plants
+        other = spec.load(ROOT / "sweeps" / f"{name}.toml")
+        assert other.tune.plant.value == kind and replace(other.tune, plant=tune.tune.plant).normalized() \
+            == tune.tune.normalized()
+        assert (other.experiments, other.perturbation, other.base_seed, other.plant) == \
+            (tune.experiments, tune.perturbation, tune.base_seed, tune.plant)
 
 
 def test_non_utf8_spec_is_one_line_exit_2(tmp_path, capsys):

@@ -120,7 +120,7 @@ def test_tune_spec_gradient_reanchoring_and_front():
             S.parse(TUNE.format(extra=extra))
 
 
-@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 15 min on 2 cores)
+@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (on the model plant, the tuner's default)
 def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     """At the anchoring gains, all windows side by side give the sequential truncated loss and
     gradient (``tuning.make_window_loss``) of each vehicle, averaged (float32)."""
@@ -128,13 +128,13 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     from mjx_quadarm.loop import scenarios as TR
     from mjx_quadarm.model.params import nominal_params
     from mjx_quadarm.tune.windows import Windows, make_fleet
-    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.plant.registry import make_plant
 
     nom = nominal_params()
     f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
     ref, tmpl = f32(nom.vehicle), f32(T.project(C.mcg_gains(0.9), V))
     raw0 = f32(T.from_gains(tmpl, V))
-    plant = Plant("rigid")
+    plant = make_plant("model")
     scen = TR.SCENARIOS.index("figure8")
     win = Windows(plant, "coop", 150, 50, 3, tmpl, ref, scenario=scen)
     sp = TR.make_params("figure8", 1.5)
@@ -155,7 +155,7 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     assert np.linalg.norm(g_par - g_seq) <= 1e-3 * np.linalg.norm(g_seq)
 
 
-@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (about 12 min on 2 cores)
+@pytest.mark.slow  # two CPU compiles of the closed loop's gradient (on the model plant, the tuner's default)
 def test_forward_mode_equals_reverse_mode_over_one_window_spanning_the_horizon():
     """With one window over the whole span, the truncation is gone: ``jacfwd`` over the span
     (``Windows.forward``) and reverse mode through the window (``Windows.reverse``) are the same
@@ -164,14 +164,14 @@ def test_forward_mode_equals_reverse_mode_over_one_window_spanning_the_horizon()
     from mjx_quadarm.loop import scenarios as TR
     from mjx_quadarm.model.params import nominal_params
     from mjx_quadarm.tune.windows import Windows, make_fleet
-    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.plant.registry import make_plant
 
     nom = nominal_params()
     f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
     ref, tmpl = f32(nom.vehicle), f32(T.project(C.mcg_gains(0.9), V))
     raw0 = f32(T.from_gains(tmpl, V))
     scen = TR.SCENARIOS.index("figure8")
-    win = Windows(Plant("rigid"), "coop", 150, 120, 1, tmpl, ref, scenario=scen)
+    win = Windows(make_plant("model"), "coop", 150, 120, 1, tmpl, ref, scenario=scen)
     sp = TR.make_params("figure8", 1.5)
     fleet = make_fleet(nom.vehicle, nom.actuator, [0.24, 0.4], [1.15, 0.8], [scen] * 2, [1.5] * 2,
                        [float(sp.accel)] * 2, [0, 1], 1, mc.Perturbation())

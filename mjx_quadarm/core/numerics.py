@@ -12,6 +12,8 @@ changes nothing).
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 
@@ -27,3 +29,22 @@ def float_dtype():
 def precise():
     """``with precise(): jax.jit(f).lower(...)``: trace with float32 products in full float32."""
     return jax.default_matmul_precision(MATMUL_PRECISION)
+
+
+@contextlib.contextmanager
+def float64(enabled: bool = True):
+    """``jax.enable_x64(enabled)`` that clears JAX's trace caches when it ends.
+
+    Measured with jax 0.10.2: after the closed loop was traced in float64 inside ``enable_x64``, a
+    later float32 trace of it in the same process failed ("lax.mul requires arguments to have the
+    same dtypes, got float32, float64", raised while batching a control-flow branch of the loop's
+    scan): JAX reused a branch traced under float64. ``jax.clear_caches()`` on leaving the scope
+    avoids it (later programs compile again; the persistent compilation cache still serves them).
+    The float64 checks of ``quadarm validate`` and the tests' ``x64`` fixture run in this."""
+    try:
+        with jax.enable_x64(enabled):
+            yield
+    finally:
+        if enabled:
+            jax.clear_caches()
+

@@ -41,7 +41,6 @@ from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.model import dynamics as dyn
 from mjx_quadarm.model.params import PlantParams, VehicleParams
 from mjx_quadarm.plant.actuators import applied_input
-from mjx_quadarm.plant.measurement import cable_length, payload_position
 from mjx_quadarm.plant.mjx_plant import CompactState, Plant, PlantState
 
 
@@ -242,7 +241,7 @@ class Loop:
         with jax.named_scope("control"):
             u, info = self.control(row, ctrl_model, act, ref, ff, q_meas, qd_meas, terms)
         with jax.named_scope("observe"):
-            length = cable_length(plant.kind, pp.vehicle, state.data.qpos)
+            length = plant.cable_length(pp, state)
             window = traj.window_at(row.scenario, row.sp, dtype)
             mc_new = metrics.update(traj.settle_kind(row.scenario), mc, t, window, q, qd, ref.p, length,
                                     pp.vehicle.lp, traj.entry_at(row.scenario, row.sp, dtype), state.tau_joint)
@@ -319,7 +318,7 @@ def sample_observer(plant: Plant, pp: PlantParams):
     """The time-series observer of single runs: ``View -> Sample``."""
 
     def observe(v: View) -> Sample:
-        return Sample(v.t, v.q, v.qd, v.ref.p, payload_position(plant.kind, pp.vehicle, v.state.data.qpos), v.u,
+        return Sample(v.t, v.q, v.qd, v.ref.p, plant.payload_position(pp, v.state), v.u,
                       v.state.tau_joint, v.state.omega_rotor, v.cable_length, v.info.shaping, v.mp_model)
 
     return observe

@@ -288,6 +288,28 @@ def inv2(A):
     return jnp.stack([jnp.stack([A[1, 1], -A[0, 1]]), jnp.stack([-A[1, 0], A[0, 0]])]) / det
 
 
+def solve_spd(A, b):
+    """``A^-1 b`` for a symmetric positive definite ``A`` (n x n, here the 10 x 10 mass matrix) by a
+    Cholesky factorization written out element by element: no LAPACK call and no loop in the
+    compiled program, so it fuses under ``vmap`` and reverse mode goes straight through it
+    (``jnp.linalg.solve`` is an LU with pivoting: a custom call and, for its permutation, a
+    ``while_loop`` per solve)."""
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = jnp.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x)
+
+
 def shift_mass(t: Terms, slope: Terms, dm) -> Terms:
     """The terms with the payload mass changed by ``dm`` [kg] (exact: they are affine in ``m_p``)."""
     return Terms(t.M + dm * slope.M, t.h + dm * slope.h, t.G + dm * slope.G)

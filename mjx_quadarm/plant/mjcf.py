@@ -37,10 +37,12 @@ ROTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
 class PlantKind(str, Enum):
-    """Which high-fidelity plant (SPEC section 3)."""
+    """Which plant a vehicle flies: the two MJX plants of SPEC section 3 (MJCF built here) or the
+    10-DOF model itself (``model_plant``: no MJCF)."""
 
     TENDON = "tendon"
     RIGID = "rigid"
+    MODEL = "model"
 
 
 def _vec(a) -> str:
@@ -70,6 +72,8 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
     The start configuration is hover at the origin with the arm and cable vertical.
     """
     kind = PlantKind(kind)
+    if kind is PlantKind.MODEL:
+        raise ValueError("plant: the 'model' plant has no MJCF (plant.model_plant)")
     integrator = integrator or default_integrator(kind)
     v = vehicle
     d = act.arm_length / np.sqrt(2.0)
@@ -172,7 +176,7 @@ def write_examples() -> list:
     """Regenerate the checked-in example models from the nominal parameters."""
     p = nominal_params()
     paths = []
-    for kind in PlantKind:
+    for kind in (k for k in PlantKind if k is not PlantKind.MODEL):  # the model plant has no MJCF
         path = example_path(kind)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(build_mjcf(kind, p.vehicle, p.actuator))

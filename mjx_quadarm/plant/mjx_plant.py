@@ -42,7 +42,7 @@ from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import PlantParams, nominal_params
 from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant._mjx import mjx
-from mjx_quadarm.plant.measurement import measure
+from mjx_quadarm.plant.measurement import cable_length, measure, payload_position
 from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, PlantKind, compile_model, payload_sphere_inertia
 
 
@@ -238,6 +238,14 @@ class Plant:
     def measure(self, params: PlantParams, state: PlantState):
         """10-DOF ``(q, q_dot)`` of the current state (see ``measurement.measure``)."""
         return measure(self.kind, params.vehicle, state.data.qpos, state.data.qvel)
+
+    def cable_length(self, params: PlantParams, state: PlantState):
+        """Hook-to-payload distance [m] (``l_p`` on the rigid plant; the tendon's stretch beyond it)."""
+        return cable_length(self.kind, params.vehicle, state.data.qpos)
+
+    def payload_position(self, params: PlantParams, state: PlantState):
+        """World payload position [m]."""
+        return payload_position(self.kind, params.vehicle, state.data.qpos)
 
 
 def hover_state(q_dtype=jnp.float32, p0=(0.0, 0.0, 0.0)):

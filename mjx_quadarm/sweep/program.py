@@ -35,7 +35,7 @@ from mjx_quadarm.loop.closed_loop import Carry, Extras, Loop, Row
 from mjx_quadarm.loop.columns import true_param_columns
 from mjx_quadarm.loop.rollout import index_tree
 from mjx_quadarm.model.params import PlantParams, nominal_params, scale_vehicle, with_links
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep import design
 
 SEGMENT_STEPS = 1000  # steps per program call (1 s at 1 kHz)
@@ -240,7 +240,8 @@ _PLANTS: dict = {}
 def plant_for(spec):
     key = (spec.plant, spec.solver_iterations, spec.ls_iterations, str(float_dtype()))  # MJX fields take the dtype
     if key not in _PLANTS:
-        _PLANTS[key] = Plant(spec.plant, solver_iterations=spec.solver_iterations, ls_iterations=spec.ls_iterations)
+        _PLANTS[key] = make_plant(spec.plant, solver_iterations=spec.solver_iterations,
+                                   ls_iterations=spec.ls_iterations)
     return _PLANTS[key]
 
 

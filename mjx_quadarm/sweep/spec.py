@@ -303,7 +303,8 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     try:
         plant = PlantKind(sw.get("plant", "tendon"))
     except ValueError:
-        raise SpecError(f"sweep.plant: unknown plant {sw.get('plant')!r}; choose from tendon, rigid") from None
+        raise SpecError(f"sweep.plant: unknown plant {sw.get('plant')!r}; choose from "
+                        f"{', '.join(k.value for k in PlantKind)}") from None
     seeds = F.seeds(sw.get("seeds", 1), "sweep.seeds")
     chunk = F.integer(sw.get("chunk_size", 4096), "sweep.chunk_size", 1)
     budget = F.nonneg(sw.get("memory_budget_mb", 0), "sweep.memory_budget_mb")

@@ -27,8 +27,9 @@ class TrainSet:
 class TuneSpec:
     """The ``[tune]`` section: what ``quadarm tune`` (and a sweep with this section) optimizes.
 
-    The mcg law with swing ``mode`` is trained on ``plant`` (rigid by default: smooth, reverse-mode
-    differentiable) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
+    The mcg law with swing ``mode`` is trained on ``plant`` (default ``model``: the 10-DOF model as a
+    plant, equal to the rigid MJX plant to 3.5e-9 m over 10 s of closed loop in float64 and a few
+    times cheaper to differentiate; ``rigid`` and ``tendon`` are the MJX plants) over ``train`` points x ``seeds`` Monte-Carlo vehicles (perturbed truth, no
     sensor noise, no gust; keys from ``base_seed``, distinct from the sweep's). Each rollout flies
     the scenario forward (no gradient) to ``start_s`` [s], then ``n_windows`` windows of ``window_s``
     [s] to ``horizon_s``. ``gradient``: ``reverse`` runs all windows of all vehicles side by side
@@ -76,7 +77,7 @@ class TuneSpec:
                 "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front)}
 
 
-TUNE_DEFAULTS = {"mode": "coop", "plant": "rigid", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
+TUNE_DEFAULTS = {"mode": "coop", "plant": "model", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
                  "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
                  "gradient": "reverse", "reanchor_every": 5, "front": []}
 
@@ -96,7 +97,8 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
     try:
         plant = PlantKind(g["plant"])
     except ValueError:
-        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from rigid, tendon") from None
+        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from "
+                        f"{', '.join(k.value for k in PlantKind)}") from None
     steps = F.integer(g["steps"], "tune.steps", 1)
     lr, clip = F.number(g["learning_rate"], "tune.learning_rate"), F.number(g["clip_norm"], "tune.clip_norm")
     for name, v in (("learning_rate", lr), ("clip_norm", clip)):

@@ -31,7 +31,7 @@ from mjx_quadarm.loop.closed_loop import Loop, Row, initial_q
 from mjx_quadarm.loop.scenarios import ScenarioParams
 from mjx_quadarm.model.params import PlantParams, VehicleParams, nominal_params, to_vector
 from mjx_quadarm.plant.actuators import applied_input
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sysid.spec import Excitation, SysidSpec
 
 Z_HOVER = 2.0  # [m]
@@ -119,7 +119,7 @@ def excitation_flights(spec: SysidSpec):
     key = (spec.plant, spec.integrator, n, tuple(spec.seeds), spec.base_seed, tuple(spec.perturbation), tuple(spec.excitation),
            spec.m_p, spec.l_p)
     if key not in _FLIGHTS:  # the flight does not depend on the sensor noise: fly once per process
-        flight = make_flight(Plant(spec.plant, integrator=spec.integrator), n)
+        flight = make_flight(make_plant(spec.plant, integrator=spec.integrator), n)
         pert, ex = f32(spec.perturbation), f32(spec.excitation)
 
         def one(seed):

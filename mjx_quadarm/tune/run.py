@@ -49,7 +49,7 @@ from mjx_quadarm.core.numerics import MATMUL_PRECISION
 from mjx_quadarm.core.provenance import config_hash, git_commit
 from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.model.params import nominal_params
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep import engine
 from mjx_quadarm.sweep.spec import SweepSpec, load
 from mjx_quadarm.sweep.store import check_out_for
@@ -120,7 +120,7 @@ def make_objective(spec: SweepSpec, dtype=jnp.float32) -> Objective:
     rows = training_rows(spec)
     scenarios = [traj.SCENARIOS.index(s) for s in rows["scenario"]]
     one = scenarios[0] if len(set(scenarios)) == 1 else None
-    windows = Windows(Plant(ts.plant), ts.mode.value, int(round(ts.start_s / dt)), int(round(ts.window_s / dt)),
+    windows = Windows(make_plant(ts.plant), ts.mode.value, int(round(ts.start_s / dt)), int(round(ts.window_s / dt)),
                       ts.n_windows, template, ref, scenario=one)
     fleet = make_fleet(nominal_params().vehicle, nominal_params().actuator, rows["m_p"], rows["l_p"], scenarios,
                        rows["speed"], rows["accel"], rows["seed"], ts.base_seed, spec.perturbation, dtype)

@@ -36,6 +36,7 @@ from mjx_quadarm.loop.loss import loss_terms
 from mjx_quadarm.loop.rollout import n_steps_for
 from mjx_quadarm.model.params import PlantParams, nominal_params, with_links
 from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep.design import SensitivityPoint
 
 PARAMS = ("l2", "tau_arm_max", "m_p", "l_p", "k_coup")
@@ -51,7 +52,7 @@ def theta0(point: SensitivityPoint) -> np.ndarray:
 
 def make_measures(point: SensitivityPoint, plant: Plant | None = None, dtype=jnp.float32):
     """``measures(theta) -> (rms_swing_deg, rms_error_m)`` for one vehicle, ``theta`` as ``PARAMS``."""
-    plant = plant or Plant(point.plant)
+    plant = plant or make_plant(point.plant)
     loop = Loop(plant)
     nominal = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), nominal_params(point.m_p, point.l_p))
     gains0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), mcg_gains(point.k_coup))

@@ -1,0 +1,133 @@
+"""The paper's 10-DOF model as a plant (``plant = "model"``): pure JAX, differentiable, RK4 at 1 kHz.
+
+The rigid MJX plant is this model in MuJoCo's form (a rigid massless rod to a point payload);
+here the same equations of motion, eqs. 7-9, ``M(q) q_ddot + C(q, q_dot) q_dot + G(q) = B(q) u +
+Q_ext``, are integrated directly in the model's own coordinates (ZYX Euler angles, world swing
+angles): ``M, C q_dot, G`` from the closed-form chain pass (``model.dynamics.model_terms``,
+checked against MuJoCo's and an independent Lagrangian's), a 10 x 10 Cholesky solve written out
+(``model.dynamics.solve_spd``: no LAPACK call, no loop), classical RK4 with
+the input held over the period. Around it everything is the MJX plants': the mixer with its
+saturation priorities, the rotor and joint first-order lags, the rotor thrust range and the
+arm's torque range (MuJoCo's ``ctrlrange``), the gust as a world force on the UAV's centre of
+mass (generalized force ``Q_ext = [f, 0, ...]``, since ``q[0:3]`` is that point). The cable is
+rigid (length ``l_p``, never slack); joint 2 has no range limit (as on the rigid plant).
+
+Why: reverse mode through MJX's generic RK4 costs the tuner most of its time; this plant is a few
+times cheaper to differentiate and to compile (docs/tuning.md, results/bench/NOTES.md). Same
+interface as ``mjx_plant.Plant``: ``init``, ``step(params, state, u)``, ``step_wrench``,
+``measure``, ``compact``/``expand``, ``cable_length``, ``payload_position``. Its state is compact
+already (``ModelState``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from mjx_quadarm.model import dynamics as dyn
+from mjx_quadarm.model import kinematics as kin
+from mjx_quadarm.model.params import PlantParams
+from mjx_quadarm.plant import actuators
+from mjx_quadarm.plant.mjcf import PlantKind
+
+
+class ModelState(NamedTuple):
+    """The model plant's state: 10-DOF ``q`` (m, rad), ``q_dot`` (m/s, rad/s), rotor speeds [rad/s] (4,),
+    lagged arm torques [N m] (2,). Compact as it is (what the next step reads)."""
+
+    q: jnp.ndarray
+    qd: jnp.ndarray
+    omega_rotor: jnp.ndarray
+    tau_joint: jnp.ndarray
+
+
+def accelerations(params: PlantParams, q, qd, u, f_ext_world=None):
+    """``q_ddot`` of eq. 9 under the input ``u`` (6,) and an optional world force on the UAV [N]."""
+    v = params.vehicle
+    t = dyn.model_terms(v, q, qd)
+    rhs = dyn.input_matrix(q) @ u - t.h - t.G
+    if f_ext_world is not None:
+        rhs = rhs.at[0:3].add(f_ext_world.astype(rhs.dtype))
+    return dyn.solve_spd(t.M, rhs)
+
+
+def rk4(params: PlantParams, q, qd, u, dt, f_ext_world=None):
+    """One classical RK4 step of ``(q, q_dot)`` with ``u`` and the external force held."""
+
+    def f(x):
+        return jnp.concatenate([x[10:], accelerations(params, x[:10], x[10:], u, f_ext_world)])
+
+    x = jnp.concatenate([q, qd])
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x[:10], x[10:]
+
+
+class ModelPlant:
+    """The 10-DOF model behind the plant interface; see the module docstring."""
+
+    kind = PlantKind.MODEL
+
+    def __init__(self, kind: PlantKind | str = PlantKind.MODEL, nominal: PlantParams | None = None,
+                 solver_iterations: int | None = None, ls_iterations: int | None = None, integrator: str | None = None):
+        """``nominal`` and the solver settings are the MJX plants' arguments (nothing to build here)."""
+        if PlantKind(kind) is not PlantKind.MODEL:
+            raise ValueError(f"plant: ModelPlant flies 'model', not {kind!r}")
+        if integrator not in (None, "RK4"):
+            raise ValueError(f"integrator: the model plant integrates with RK4, not {integrator!r}")
+
+    def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> ModelState:
+        """State at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque."""
+        qd = jnp.zeros_like(q) if qd is None else qd
+        if omega_rotor is None:
+            omega_rotor = actuators.hover_omega(params.vehicle, params.actuator)
+        omega = jnp.asarray(omega_rotor, q.dtype) * jnp.ones(4, q.dtype)
+        return ModelState(q, jnp.asarray(qd, q.dtype), omega, jnp.zeros(2, q.dtype))
+
+    def _ctrl(self, params: PlantParams, omega, tau):
+        """What MuJoCo's actuators would apply: rotor thrusts in their range, torques in ``ctrlrange``."""
+        act = params.actuator
+        thrusts = jnp.clip(actuators.rotor_thrusts(act, omega), 0.0, act.kf * act.omega_max**2)
+        return thrusts, jnp.clip(tau, -act.tau_joint_max, act.tau_joint_max)
+
+    def step(self, params: PlantParams, state: ModelState, u, f_ext_world=None) -> ModelState:
+        """Advance one period ``dt`` under the controller command ``u`` (6,): mixer, lags, RK4."""
+        act = params.actuator
+        cmd = actuators.mix(params.vehicle, act, u)
+        omega = actuators.lag(state.omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
+        tau = actuators.lag(state.tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
+        thrusts, tau_applied = self._ctrl(params, omega, tau)
+        u_applied = jnp.concatenate([actuators.allocation_matrix(act).astype(omega.dtype) @ thrusts, tau_applied])
+        q, qd = rk4(params, state.q, state.qd, u_applied.astype(state.q.dtype), act.dt, f_ext_world)
+        return ModelState(q, qd, omega, tau)
+
+    def step_wrench(self, params: PlantParams, state: ModelState, ctrl) -> ModelState:
+        """Advance one period with raw actuator ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
+        act = params.actuator
+        ctrl = ctrl.astype(state.q.dtype)
+        u = jnp.concatenate([actuators.allocation_matrix(act).astype(ctrl.dtype) @ ctrl[0:4], ctrl[4:6]])
+        q, qd = rk4(params, state.q, state.qd, u, act.dt)
+        return state._replace(q=q, qd=qd)
+
+    def compact(self, state: ModelState) -> ModelState:
+        return state
+
+    def expand(self, params: PlantParams, c: ModelState) -> ModelState:
+        return c
+
+    def measure(self, params: PlantParams, state: ModelState):
+        """10-DOF ``(q, q_dot)``: the state itself (the swing angles are the model's world angles)."""
+        return state.q, state.qd
+
+    def cable_length(self, params: PlantParams, state: ModelState):
+        """Hook-to-payload distance [m]: ``l_p`` (the model's cable is rigid)."""
+        return jnp.asarray(params.vehicle.lp, state.q.dtype)
+
+    def payload_position(self, params: PlantParams, state: ModelState):
+        """World payload position [m] (forward kinematics)."""
+        return kin.forward_kinematics(params.vehicle, state.q).p_world_payload
+
