@@ -198,3 +198,14 @@ def test_the_claims_of_two_sweep_folders_side_by_side():
     assert rows["40–57 % peak-swing reduction vs pd"].endswith("| changed (partly → agrees) |")  # Table 6 only in claims
     assert rows["44–70 % settling-time reduction"].endswith("| not measured in both |")  # quick has no table9
     assert rows["22.8–28.8 % rms tracking-error reduction vs pd"].endswith("| same |")
+
+
+def test_the_committed_paper_tables_rebuild_from_its_rows():
+    """``mq.tables("results/paper")`` (and so ``quadarm tables``) gives the committed Tables 5-9."""
+    import mjx_quadarm as mq
+
+    root = Path(__file__).resolve().parents[1] / "results" / "paper"
+    tables = mq.tables(root)
+    assert [t.number for t in tables] == [5, 6, 7, 8, 9]
+    for t in tables:
+        assert t.markdown() + "\n" == (root / "tables" / f"table{t.number}.md").read_text(), t.number

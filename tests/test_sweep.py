@@ -354,3 +354,17 @@ def test_memory_budget_too_small_is_one_line_exit_2(tmp_path, capsys):
     assert cli.main(["sweep", str(p), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "sweep.memory_budget_mb" in err[0]
+
+
+def test_chunks_with_and_without_the_estimator_read_as_one_dataset(tmp_path):
+    """The README's reader, ``pandas.read_parquet(DIR/rows)``, merges the chunks' schemas: a chunk whose
+    rows all lack the estimator (yes/no metrics all null) and one with them (the paper sweep's case)."""
+    base = {"row": [0, 1], "settled": [True, None], "rls_converged": [None, None],
+            "rls_converged_effective": [None, None], "config_hash": ["h", "h"]}
+    store.write_chunk(pd.DataFrame(base), store.chunk_path(tmp_path, 0))
+    store.write_chunk(pd.DataFrame({**base, "row": [2, 3], "rls_converged_effective": [True, False]}),
+                      store.chunk_path(tmp_path, 1))
+    df = pd.read_parquet(tmp_path / "rows").sort_values("row")
+    col = df["rls_converged_effective"]
+    assert str(col.dtype) == "boolean" and col.isna().tolist() == [True, True, False, False]
+    assert col.iloc[2] and not col.iloc[3]

@@ -146,8 +146,6 @@ def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, c
     df = pd.concat([rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True),
                     pd.DataFrame(metrics_rows)], axis=1)
     df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant.value)
-    df["settled"] = df["settled"].astype("boolean")  # null where the scenario has no settling time
-    df["rls_converged"] = df["rls_converged"].astype("boolean")  # null without an estimator
     for k, v in prov.items():
         df[k] = v
     df["chunk"] = chunk.index

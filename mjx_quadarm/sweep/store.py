@@ -112,10 +112,19 @@ def write_atomic_text(path: Path, text: str):
     os.replace(tmp, path)
 
 
+BOOLEAN_COLUMNS = ("settled", "rls_converged", "rls_converged_effective")  # null where not applicable
+
+
 def write_chunk(df, path: Path):
-    """Write a chunk's rows (units in the field metadata, ``UNITS``) through a hidden temporary."""
+    """Write a chunk's rows (units in the field metadata, ``UNITS``) through a hidden temporary.
+
+    The yes/no metrics are written as nullable booleans whatever the chunk holds: a chunk whose rows
+    all lack the estimator would otherwise type ``rls_converged_effective`` as Arrow's null type, and
+    ``pandas.read_parquet(DIR/rows)`` then fails to merge the chunks' schemas (seen on the paper-size
+    sweep: "Unsupported cast from bool to null")."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_for(path)
+    df = df.astype({c: "boolean" for c in BOOLEAN_COLUMNS if c in df})
     table = pa.Table.from_pandas(df, preserve_index=False)
     fields = [f.with_metadata({b"unit": UNITS[f.name].encode()}) if f.name in UNITS else f for f in table.schema]
     table = table.cast(pa.schema(fields, metadata=table.schema.metadata))
