@@ -10,7 +10,7 @@ from mjx_quadarm.loop import metrics
 from mjx_quadarm.loop import scenarios as T
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.mjx_plant import Plant
-from mjx_quadarm.loop.rollout import make_rollout, run_batch
+from mjx_quadarm.loop.rollout import make_rollout
 
 TABLE8_PAIRS = [(m, l) for m in (0.10, 0.24, 0.50) for l in (0.50, 1.15, 2.00)]
 TABLE9_ROWS = [(0.24, 1.15, 3.0), (0.50, 1.15, 3.0), (0.24, 2.00, 3.0), (0.24, 2.00, 5.0), (0.50, 2.00, 3.0),
@@ -23,28 +23,57 @@ def tendon_plant():
     return Plant("tendon")
 
 
-def _batch(plant, controller, mode, scenario, rows, n_steps=None):
-    pps = [nominal_params(m, l) for m, l, _ in rows]
-    return run_batch(plant, controller, mode, scenario, pps, [p.vehicle for p in pps],
-                     [C.default_gains(controller)] * len(rows), [T.make_params(scenario, s) for *_, s in rows], n_steps)
-
-
 def _assert_healthy(rows, results):
     for (m, l, s), r in zip(rows, results):
         assert r["status"] != "diverged", ((m, l, s), r)
         assert r["tendon_stretch_max"] < 0.01 * l, ((m, l, s), r["tendon_stretch_max"])
 
 
-@pytest.mark.slow
+ACCEPTANCE_POINTS = {"figure8": [[m, l, s] for m, l in TABLE8_PAIRS for s in (1.0, 1.25, 1.5)],
+                     "accel_brake": [list(r) for r in TABLE9_ROWS]}
+ACCEPTANCE_SPEC = """
+[sweep]
+name = "acceptance"
+plant = "tendon"
+seeds = 1
+chunk_size = 128
+[montecarlo]
+sigma_mass = 0.0
+sigma_inertia = 0.0
+sigma_length = 0.0
+""" + "".join(f"""
+[[experiment]]
+name = "{name}"
+scenario = "{name}"
+controllers = ["pd", "mcg/none", "mcg/arm", "mcg/uav", "mcg/coop"]
+points = {points!r}
+k_coup = [1.0]
+""" for name, points in ACCEPTANCE_POINTS.items())
+
+
+@pytest.fixture(scope="module")
+def acceptance_rows(tmp_path_factory):
+    """Every controller on the figure-8 at 1.0/1.25/1.5 m/s for the nine Table 8 pairs and on the
+    Table 9 accelerate-brake rows, nominal vehicles, full horizons: rows of one sweep program."""
+    from mjx_quadarm.sweep import engine, spec
+
+    d = tmp_path_factory.mktemp("acceptance")
+    (d / "a.toml").write_text(ACCEPTANCE_SPEC)
+    return engine.sweep(spec.load(d / "a.toml"), d / "out", progress=False).rows
+
+
+@pytest.mark.slow  # one sweep program for all five (it was ten rollout programs: 5.7 min on 2 cores)
 @pytest.mark.parametrize("controller,mode", CONTROLLERS)
-def test_acceptance_no_divergence_full(tendon_plant, controller, mode):
-    """Issue acceptance: figure8 at 1.0/1.25/1.5 m/s for all nine pairs and accel_brake (Table 9 rows).
+def test_acceptance_no_divergence_full(acceptance_rows, controller, mode):
+    """The loop's acceptance: figure8 at 1.0/1.25/1.5 m/s for all nine pairs and accel_brake (Table 9 rows):
+    no divergence, and the cable's stretch under 1 % of its length.
 
     (It covers the CI-sized subsets that ran before the slow tests ran in CI: the hardest Table 8
     corners at 1.5 m/s over the first 9 s, and accel_brake at 5 m/s for pd and mcg/coop.)"""
-    rows = [(m, l, s) for m, l in TABLE8_PAIRS for s in (1.0, 1.25, 1.5)]
-    _assert_healthy(rows, _batch(tendon_plant, controller, mode, "figure8", rows))
-    _assert_healthy(TABLE9_ROWS, _batch(tendon_plant, controller, mode, "accel_brake", TABLE9_ROWS))
+    r = acceptance_rows[(acceptance_rows["controller"] == controller) & (acceptance_rows["mode"] == mode)]
+    assert len(r) == 27 + 6 and set(r["experiment"]) == {"figure8", "accel_brake"}
+    rows = list(zip(r["m_p"], r["l_p"], r["speed"]))
+    _assert_healthy(rows, r.to_dict("records"))
 
 
 @pytest.mark.slow  # 3.5 min on 2 cores; tests/test_objective.py checks the tuner's gradient against finite differences

@@ -363,11 +363,11 @@ def forward_dynamics(v: VehicleParams, q, qd, u):
     return jnp.linalg.solve(t.M, t.B @ u - t.C @ qd - t.G)
 
 
-def rk4_step(v: VehicleParams, q, qd, u, dt):
-    """One classical Runge-Kutta 4 step of the analytic model with constant input ``u``."""
+def rk4(accel, q, qd, dt):
+    """One classical Runge-Kutta 4 step of ``q_ddot = accel(q, q_dot)`` over ``dt``: ``(q, q_dot)``."""
 
     def f(x):
-        return jnp.concatenate([x[N_Q:], forward_dynamics(v, x[:N_Q], x[N_Q:], u)])
+        return jnp.concatenate([x[N_Q:], accel(x[:N_Q], x[N_Q:])])
 
     x = jnp.concatenate([q, qd])
     k1 = f(x)
@@ -376,6 +376,11 @@ def rk4_step(v: VehicleParams, q, qd, u, dt):
     k4 = f(x + dt * k3)
     x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x[:N_Q], x[N_Q:]
+
+
+def rk4_step(v: VehicleParams, q, qd, u, dt):
+    """One classical Runge-Kutta 4 step of the analytic model with constant input ``u``."""
+    return rk4(lambda qq, qqd: forward_dynamics(v, qq, qqd, u), q, qd, dt)
 
 
 def total_energy(v: VehicleParams, q, qd):

@@ -54,17 +54,7 @@ def accelerations(params: PlantParams, q, qd, u, f_ext_world=None):
 
 def rk4(params: PlantParams, q, qd, u, dt, f_ext_world=None):
     """One classical RK4 step of ``(q, q_dot)`` with ``u`` and the external force held."""
-
-    def f(x):
-        return jnp.concatenate([x[10:], accelerations(params, x[:10], x[10:], u, f_ext_world)])
-
-    x = jnp.concatenate([q, qd])
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x[:10], x[10:]
+    return dyn.rk4(lambda qq, qqd: accelerations(params, qq, qqd, u, f_ext_world), q, qd, dt)
 
 
 class ModelPlant:
