@@ -99,7 +99,14 @@ def _cmd_sweep(args) -> int:
     print(format_table(summary(rows)))
     n_missing = res.n_rows - len(rows)
     print(f"\n{len(rows)} of {res.n_rows} rows under {args.out}/rows" + (f" ({n_missing} missing)" if n_missing else ""))
-    if not rows.empty:
+    if not rows.empty and "variant" in rows:  # a study ([variants]): its variants side by side
+        from mjx_quadarm.analysis import fidelity
+
+        names = list(dict.fromkeys(rows["variant"]))
+        print("\nmax swing [deg], mean ± 95 % interval per variant\n")
+        print("\n".join(fidelity.markdown_lines(fidelity.means_table(rows, "max_swing_deg", ".3g", names))))
+        print(f"\nquadarm report {args.out} writes the study's REPORT.md")
+    elif not rows.empty:
         import json
 
         from mjx_quadarm.analysis.tables import build_tables
@@ -197,6 +204,11 @@ def _cmd_report(args) -> int:
     from mjx_quadarm.analysis.compare import comparison
     from mjx_quadarm.analysis.report import write_report
 
+    from mjx_quadarm.analysis import fidelity
+
+    if fidelity.is_study(args.dir):  # a sweep of a spec with [variants]
+        print(f"wrote {fidelity.write_study_report(args.dir)}")
+        return 0
     _load_dir(args.dir)
     extra = None
     if args.compare:
@@ -247,8 +259,9 @@ def _cmd_bench(args) -> int:
 
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
-        if p not in {k.value for k in PlantKind}:
-            raise UsageError(f"plants: unknown plant {p!r}; choose from {', '.join(k.value for k in PlantKind)}")
+        known = [k.value for k in PlantKind if k is not PlantKind.MJCF]  # a user's MJCF is benched by its sweep
+        if p not in known:
+            raise UsageError(f"plants: unknown plant {p!r}; choose from {', '.join(known)}")
     try:
         law_of(args.controller)
         check_mode(args.controller, args.mode)

@@ -12,15 +12,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import pandas as pd
+
 from mjx_quadarm import analysis
+from mjx_quadarm.analysis.fidelity import write_index
 from mjx_quadarm.analysis.sysid import write_sysid_report
 from mjx_quadarm.analysis.tables import build_tables, write_tables
 from mjx_quadarm.analysis.tuning import write_tuning_report
+from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine, hosts
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
-from mjx_quadarm.sweep.spec import SweepSpec, load
+from mjx_quadarm.sweep.spec import VARIANTS_DIR, SweepSpec, load, variants_of
 from mjx_quadarm.sweep.store import check_out_for, finished_chunks, lock, spec_hash
 from mjx_quadarm.sysid.pipeline import run_sysid
 from mjx_quadarm.sysid.spec import SysidSpec, load_spec
@@ -39,6 +43,8 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
+    if spec.variants:
+        return _sweep_variants(spec, out, devices, progress, process_index, process_count)
     procs = hosts.processes(process_index, process_count)
     tunes = spec.has_tuned and spec.tuned_gains is None and spec.tune is not None
     tuned, sensed = procs.step("tuning"), procs.step("sensitivity")
@@ -66,6 +72,24 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
         elif spec.sensitivity is not None:
             procs.wait(sensed)  # every process stays until process 0 is done (the runtime's exit barrier)
         return res
+
+
+def _sweep_variants(spec: SweepSpec, out, devices, progress, process_index, process_count) -> engine.SweepResult:
+    """A spec with ``[variants]``: each variant (its plant options) swept into ``out/variants/<name>``, a
+    sweep folder of its own (manifest, rows, one program); the rows returned carry a ``variant`` column
+    (``analysis.fidelity`` reads the study back)."""
+    if spec.tune is not None:
+        raise SpecError("variants: a [tune] section would tune once per variant; give sweep.gains instead")
+    variants = variants_of(spec)
+    write_index(out, [n for n, _ in variants])
+    results = []
+    for name, sub in variants:
+        res = sweep(sub, Path(out) / VARIANTS_DIR / name, devices, progress, process_index, process_count)
+        results.append(res._replace(rows=res.rows.assign(variant=name)))
+    rows = pd.concat([r.rows for r in results], ignore_index=True)
+    total = lambda f: sum(getattr(r, f) for r in results)  # noqa: E731
+    return engine.SweepResult(rows, total("n_rows"), total("n_computed"), total("wall_time_s"), total("steps"),
+                              total("sim_time_s"), total("n_programs"))
 
 
 def _missing_chunks(spec: SweepSpec, out) -> bool:

@@ -51,7 +51,7 @@ def test_batched_equals_looped():
 
 def test_example_models_are_current_and_compile():
     p = nominal_params()
-    for kind in (k for k in PlantKind if k is not PlantKind.MODEL):  # the model plant has no MJCF
+    for kind in (k for k in PlantKind if k.built_in):
         path = example_path(kind)
         assert path.read_text() == build_mjcf(kind, p.vehicle, p.actuator), f"regenerate {path}: python -m mjx_quadarm.mjcf"
         m = mujoco.MjModel.from_xml_path(str(path))

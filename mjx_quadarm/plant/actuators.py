@@ -86,6 +86,14 @@ def lag(x, x_cmd, time_constant, dt):
     return x + (1.0 - jnp.exp(-dt / time_constant)) * (x_cmd - x)
 
 
+def lagged_command(vehicle: VehicleParams, act: ActuatorParams, omega_rotor, tau_joint, u):
+    """One period of the actuators: the mixer's command of ``u`` (6,), then the rotor-speed and
+    joint-torque lags from ``(omega_rotor, tau_joint)``: the new ``(omega_rotor, tau_joint)``."""
+    cmd = mix(vehicle, act, u)
+    omega = lag(omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
+    return omega, lag(tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
+
+
 def rotor_thrusts(act: ActuatorParams, omega):
     """Per-rotor thrusts ``k_f w^2`` [N]."""
     return act.kf * omega**2

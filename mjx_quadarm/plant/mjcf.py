@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from mjx_quadarm.model.params import ActuatorParams, VehicleParams, nominal_params
+from mjx_quadarm.plant.options import PlantOptions
 
 # Inertia given to the rigid plant's point payload so MuJoCo accepts the body [kg m^2].
 POINT_PAYLOAD_INERTIA = 1e-10
@@ -37,12 +38,18 @@ ROTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
 class PlantKind(str, Enum):
-    """Which plant a vehicle flies: the two MJX plants of SPEC section 3 (MJCF built here) or the
-    10-DOF model itself (``model_plant``: no MJCF)."""
+    """Which plant a vehicle flies: the two MJX plants of SPEC section 3 (MJCF built here), the
+    10-DOF model itself (``model_plant``: no MJCF), or the user's own MJCF (``user_plant``)."""
 
     TENDON = "tendon"
     RIGID = "rigid"
     MODEL = "model"
+    MJCF = "mjcf"
+
+    @property
+    def built_in(self) -> bool:
+        """A plant this module builds (``tendon``, ``rigid``)."""
+        return self in (PlantKind.TENDON, PlantKind.RIGID)
 
 
 def _vec(a) -> str:
@@ -52,6 +59,14 @@ def _vec(a) -> str:
 def payload_sphere_inertia(mp) -> float:
     """Inertia of the tendon plant's payload sphere of mass ``mp`` [kg m^2]."""
     return 0.4 * mp * PAYLOAD_RADIUS**2
+
+
+def payload_inertia(mp, options: PlantOptions | None = None):
+    """Principal inertia (each axis) of the tendon plant's payload of mass ``mp`` [kg m^2]: the
+    sphere's, or a cube's of edge ``options.payload_size`` (``m s^2 / 6``)."""
+    if options is None or options.payload == "point":
+        return payload_sphere_inertia(mp)
+    return mp * float(options.payload_size) ** 2 / 6.0
 
 
 def default_integrator(kind: PlantKind | str) -> str:
@@ -66,15 +81,19 @@ def default_integrator(kind: PlantKind | str) -> str:
 
 
 def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParams,
-               integrator: str | None = None) -> str:
-    """MJCF text of one plant, with ``vehicle`` and ``act`` parameters baked in.
+               integrator: str | None = None, options: PlantOptions | None = None) -> str:
+    """MJCF text of one plant, with ``vehicle`` and ``act`` parameters baked in, and the tendon
+    plant's modeling choices ``options`` (``plant.options``; default options: the same text).
 
     The start configuration is hover at the origin with the arm and cable vertical.
     """
     kind = PlantKind(kind)
-    if kind is PlantKind.MODEL:
-        raise ValueError("plant: the 'model' plant has no MJCF (plant.model_plant)")
-    integrator = integrator or default_integrator(kind)
+    if not kind.built_in:
+        raise ValueError(f"plant: the {kind.value!r} plant has no MJCF built here (plant.model_plant, plant.user_plant)")
+    opts = options or PlantOptions()
+    if kind is not PlantKind.TENDON and not opts.is_default:
+        raise ValueError(f"plant: options are the tendon plant's; the {kind.value} plant takes none")
+    integrator = integrator or opts.integrator or default_integrator(kind)
     v = vehicle
     d = act.arm_length / np.sqrt(2.0)
     c = act.km / act.kf
@@ -89,6 +108,9 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
         for i in range(4)
     )
     l1, l2, lp = float(v.l1), float(v.l2), float(v.lp)
+    air = (f' density="{float(opts.air_density):.12g}" viscosity="{float(opts.air_viscosity):.12g}"'
+           if opts.air else "")
+    mount = _vec(opts.arm_mount)
     if kind is PlantKind.RIGID:
         a2_range = 'limited="false"'
         payload_in_arm = f"""
@@ -105,25 +127,36 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
     else:
         a2_range = f'limited="true" range="{-float(act.alpha2_max):.12g} {float(act.alpha2_max):.12g}"'
         payload_in_arm = ""
-        ip = payload_sphere_inertia(float(v.mp))
+        ip = payload_inertia(float(v.mp), opts)
+        attach = opts.attach_offset
+        mx, my, mz = (float(x) for x in opts.arm_mount)
+        if opts.payload == "box":
+            shape = f'type="box" size="{_vec([opts.payload_size / 2] * 3)}"'
+        else:
+            shape = f'type="sphere" size="{PAYLOAD_RADIUS}"'
         payload_free = f"""
-    <body name="payload" pos="0 0 {-(l1 + l2 + lp):.12g}">
+    <body name="payload" pos="{_vec([mx, my, mz - (l1 + l2 + lp) - attach])}">
       <freejoint name="payload_free"/>
       <inertial pos="0 0 0" mass="{float(v.mp):.12g}" diaginertia="{_vec([ip] * 3)}"/>
-      <geom type="sphere" size="{PAYLOAD_RADIUS}" rgba=".9 .6 .1 1"/>
-      <site name="payload" pos="0 0 0" size="0.01"/>
+      <geom {shape} rgba=".9 .6 .1 1"/>
+      <site name="payload" pos="0 0 {attach:.12g}" size="0.01"/>
     </body>"""
+        if opts.cable == "spring":  # MuJoCo's pull-only cable: a spring beyond l_p, nothing below
+            cable = (f'stiffness="{float(opts.cable_stiffness):.12g}" damping="{float(opts.cable_damping):.12g}" '
+                     f'springlength="0 {lp:.12g}" width="0.003" rgba=".8 .1 .1 1"')
+        else:
+            cable = (f'limited="true" range="0 {lp:.12g}" width="0.003" rgba=".8 .1 .1 1"\n'
+                     f'             solreflimit="{_vec(CABLE_SOLREF)}" solimplimit="{_vec(CABLE_SOLIMP)}"')
         tendon = f"""
   <tendon>
-    <spatial name="cable" limited="true" range="0 {lp:.12g}" width="0.003" rgba=".8 .1 .1 1"
-             solreflimit="{_vec(CABLE_SOLREF)}" solimplimit="{_vec(CABLE_SOLIMP)}">
+    <spatial name="cable" {cable}>
       <site site="hook"/>
       <site site="payload"/>
     </spatial>
   </tendon>"""
     return f"""<mujoco model="quadarm_{kind.value}">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="{float(act.dt):.12g}" integrator="{integrator}" gravity="0 0 {-float(v.g):.12g}">
+  <option timestep="{float(act.dt):.12g}" integrator="{integrator}" gravity="0 0 {-float(v.g):.12g}"{air}>
     <flag contact="disable"/>
   </option>
   <default>
@@ -139,7 +172,7 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
       <geom type="capsule" fromto="{_vec([-d, -d, 0, d, d, 0])}" size="0.008" rgba=".3 .3 .3 1"/>
       <geom type="capsule" fromto="{_vec([-d, d, 0, d, -d, 0])}" size="0.008" rgba=".3 .3 .3 1"/>
 {rotors}
-      <body name="link1" pos="0 0 0">
+      <body name="link1" pos="{mount}">
         <joint name="alpha1" type="hinge" axis="0 0 1"/>
         <inertial pos="0 0 {-l1 / 2:.12g}" mass="{float(v.m1):.12g}" diaginertia="{_vec(v.I1)}"/>
         <geom type="capsule" fromto="0 0 0 0 0 {-l1:.12g}" size="0.01" rgba=".1 .6 .1 1"/>
@@ -162,9 +195,9 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
 
 
 def compile_model(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParams,
-                  integrator: str | None = None):
+                  integrator: str | None = None, options: PlantOptions | None = None):
     """Compiled ``mujoco.MjModel`` of a plant (MuJoCo C side)."""
-    return mujoco.MjModel.from_xml_string(build_mjcf(kind, vehicle, act, integrator))
+    return mujoco.MjModel.from_xml_string(build_mjcf(kind, vehicle, act, integrator, options))
 
 
 def example_path(kind: PlantKind | str):
@@ -176,7 +209,7 @@ def write_examples() -> list:
     """Regenerate the checked-in example models from the nominal parameters."""
     p = nominal_params()
     paths = []
-    for kind in (k for k in PlantKind if k is not PlantKind.MODEL):  # the model plant has no MJCF
+    for kind in (k for k in PlantKind if k.built_in):
         path = example_path(kind)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(build_mjcf(kind, p.vehicle, p.actuator))

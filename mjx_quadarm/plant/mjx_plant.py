@@ -23,6 +23,12 @@ identified the link-1 mass 6.5 % off and two inertia combinations 15-16 % off (0
 with MuJoCo's defaults, about the same with two Newton iterations: one is not enough there;
 docs/sysid.md).
 
+Options: ``Plant("tendon", options=PlantOptions(...))`` builds the tendon plant with the authors'
+modeling choices (``plant.options``: spring cable, box payload with an offset attachment, air, arm
+mount, integrator); the mass-dependent fields follow the row as above (a box's inertia with its mass,
+the spring's rest length with ``l_p``), the rest is fixed in the program. Default options build the
+default plant, op for op.
+
 Parameters that MuJoCo derives at compile time for its constraint solver (``*_invweight0``)
 keep their nominal values when a sweep perturbs masses; they only scale the softness of the
 cable limit, whose stretch is measured per rollout.
@@ -43,7 +49,8 @@ from mjx_quadarm.model.params import PlantParams, nominal_params
 from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant._mjx import mjx
 from mjx_quadarm.plant.measurement import cable_length, measure, payload_position
-from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, PlantKind, compile_model, payload_sphere_inertia
+from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, PlantKind, compile_model, payload_inertia
+from mjx_quadarm.plant.options import PlantOptions
 
 
 class PlantState(NamedTuple):
@@ -73,7 +80,7 @@ class CompactState(NamedTuple):
     tau_joint: jnp.ndarray
 
 
-def _local_device():
+def local_device():
     """This process's first device: MJX defaults to ``jax.devices()[0]``, which in a multi-process
     run belongs to process 0 (another process cannot compute with arrays placed there)."""
     return jax.local_devices()[0]
@@ -82,15 +89,76 @@ def _local_device():
 TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant under Euler by default (module docstring)
 
 
-class Plant:
+class MJXPlant:
+    """What the MJX plants share (``Plant`` here, ``user_plant.UserPlant``): start states, the step
+    (mixer, lags, the plant's controls, ``mjx.step``) and the compact carry. A subclass gives
+    ``model(params)``, ``q10_to_mj(params, q, qd)``, ``_controls(act, omega, tau, dtype)`` (MuJoCo's
+    ``ctrl`` of the rotor speeds and arm torques) and ``body_uav`` (the body gusts push)."""
+
+    def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> PlantState:
+        """Plant state at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque.
+
+        Only ``qpos``/``qvel`` are set; MuJoCo's derived quantities are computed by the first step.
+        Jitted here, because MJX functions run op by op are very slow.
+        """
+        qd = jnp.zeros_like(q) if qd is None else qd
+        if omega_rotor is None:
+            omega_rotor = actuators.hover_omega(params.vehicle, params.actuator)
+        return self._init_jit(params, q, qd, omega_rotor)
+
+    @functools.cached_property
+    def _init_jit(self):
+        def init(params, q, qd, omega_rotor):
+            model = self.model(params)
+            dtype = model.body_mass.dtype
+            qpos, qvel = self.q10_to_mj(params, q, qd)
+            data = mjx.make_data(model, device=local_device()).replace(qpos=qpos.astype(dtype), qvel=qvel.astype(dtype))
+            omega = jnp.asarray(omega_rotor, dtype=q.dtype) * jnp.ones(4, q.dtype)
+            return PlantState(data, omega, jnp.zeros(2, q.dtype))
+
+        return jax.jit(init)
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, params: PlantParams, state: PlantState, u, f_ext_world=None) -> PlantState:
+        """Advance one period ``dt`` under controller command ``u`` (6,).
+
+        ``f_ext_world``: optional external force on the UAV's centre of mass, world frame [N] (3,)
+        (wind gusts), held over the period.
+        """
+        act = params.actuator
+        omega, tau = actuators.lagged_command(params.vehicle, act, state.omega_rotor, state.tau_joint, u)
+        dtype = state.data.qpos.dtype
+        data = state.data.replace(ctrl=self._controls(act, omega, tau, dtype))
+        if f_ext_world is not None:
+            data = data.replace(xfrc_applied=data.xfrc_applied.at[self.body_uav, 0:3].set(f_ext_world.astype(dtype)))
+        data = mjx.step(self.model(params), data)
+        return PlantState(data, omega, tau)
+
+    def compact(self, state: PlantState) -> CompactState:
+        """The part of ``state`` the next step needs (``CompactData``)."""
+        d = state.data
+        return CompactState(CompactData(d.qpos, d.qvel, d.qacc_warmstart, d.time), state.omega_rotor, state.tau_joint)
+
+    def expand(self, params: PlantParams, c: CompactState) -> PlantState:
+        """A full ``PlantState`` from a ``CompactState`` (zeros for what MuJoCo derives in the step)."""
+        data = mjx.make_data(self.model(params), device=local_device()).replace(qpos=c.data.qpos, qvel=c.data.qvel,
+                                                        qacc_warmstart=c.data.qacc_warmstart, time=c.data.time)
+        return PlantState(data, c.omega_rotor, c.tau_joint)
+
+
+
+class Plant(MJXPlant):
     """One of the two plants of SPEC section 3; see the module docstring."""
 
     def __init__(self, kind: PlantKind | str = PlantKind.TENDON, nominal: PlantParams | None = None,
                  solver_iterations: int | None = None, ls_iterations: int | None = None,
-                 integrator: str | None = None):
+                 integrator: str | None = None, options: PlantOptions | None = None):
         self.kind = PlantKind(kind)
+        self.options = options or PlantOptions()
+        # measurement's geometry of the options, None by default (the default path, op for op)
+        self._geometry = None if self.options.is_default else self.options
         nominal = nominal or nominal_params()
-        self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator)
+        self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator, self.options)
         if self.kind is PlantKind.TENDON and self.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
             solver_iterations = TENDON_SOLVER[0] if solver_iterations is None else solver_iterations
             ls_iterations = TENDON_SOLVER[1] if ls_iterations is None else ls_iterations
@@ -106,7 +174,7 @@ class Plant:
         self.joint_alpha2 = name(mujoco.mjtObj.mjOBJ_JOINT, "alpha2")
         self.arm_actuators = np.array([name(mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("tau_a1", "tau_a2")])
         self.site_payload = name(mujoco.mjtObj.mjOBJ_SITE, "payload")
-        self.mjx_model = mjx.put_model(self.mj_model, device=_local_device())
+        self.mjx_model = mjx.put_model(self.mj_model, device=local_device())
 
     # ------------------------------------------------------------------ model and state maps
     def model(self, params: PlantParams) -> mjx.Model:
@@ -117,7 +185,7 @@ class Plant:
         dt = m.body_mass.dtype
         f = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
         rigid = self.kind is PlantKind.RIGID
-        ip = POINT_PAYLOAD_INERTIA * jnp.ones(3, dt) if rigid else payload_sphere_inertia(f(v.mp)) * jnp.ones(3, dt)
+        ip = POINT_PAYLOAD_INERTIA * jnp.ones(3, dt) if rigid else payload_inertia(f(v.mp), self.options) * jnp.ones(3, dt)
         mass = m.body_mass.at[self.body_uav].set(f(v.m0)).at[self.body_link1].set(f(v.m1))
         mass = mass.at[self.body_link2].set(f(v.m2)).at[self.body_payload].set(f(v.mp))
         inertia = m.body_inertia.at[self.body_uav].set(f(v.I0)).at[self.body_link1].set(f(v.I1))
@@ -139,6 +207,8 @@ class Plant:
             fields["body_ipos"] = ipos.at[self.body_payload].set(down(v.lp))
             fields["body_pos"] = pos.at[self.body_payload].set(down(v.l2))
             fields["site_pos"] = site_pos.at[self.site_payload].set(down(v.lp))
+        elif self.options.cable == "spring":
+            fields["tendon_lengthspring"] = m.tendon_lengthspring.at[0, 1].set(f(v.lp))
         else:
             fields["tendon_range"] = m.tendon_range.at[0, 1].set(f(v.lp))
         return m.replace(**fields)
@@ -162,7 +232,12 @@ class Plant:
                 a = jnp.arctan2(d_local[1], jnp.sqrt(d_local[0] ** 2 + d_local[2] ** 2))
                 return jnp.concatenate([head, jnp.stack([b, a])])
             unit = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=qq.dtype)
-            return jnp.concatenate([head, fk.p_world_payload, unit])
+            g = self._geometry
+            if g is None:
+                return jnp.concatenate([head, fk.p_world_payload, unit])
+            # the arm hangs from its mount; the box's centre sits below its attachment point
+            shift = fk.R_world_body @ jnp.asarray(g.arm_mount, qq.dtype) - jnp.array([0.0, 0.0, g.attach_offset], qq.dtype)
+            return jnp.concatenate([head, fk.p_world_payload + shift, unit])
 
         qpos, qpos_dot = jax.jvp(pos_map, (q,), (qd,))
         w_b = kin.T_body_euler(q[3:6]) @ qd[3:6]
@@ -177,75 +252,26 @@ class Plant:
         """``J = d qvel / d q_dot`` (nv x 10), so that ``M_10 = J^T M_mj J`` (SPEC section 4)."""
         return jax.jacfwd(lambda qd: self.q10_to_mj(params, q, qd)[1])(jnp.zeros_like(q))
 
-    def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> PlantState:
-        """Plant state at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque.
-
-        Only ``qpos``/``qvel`` are set; MuJoCo's derived quantities are computed by the first step.
-        Jitted here, because MJX functions run op by op are very slow.
-        """
-        qd = jnp.zeros_like(q) if qd is None else qd
-        if omega_rotor is None:
-            omega_rotor = actuators.hover_omega(params.vehicle, params.actuator)
-        return self._init_jit(params, q, qd, omega_rotor)
-
-    @functools.cached_property
-    def _init_jit(self):
-        def init(params, q, qd, omega_rotor):
-            model = self.model(params)
-            dtype = model.body_mass.dtype
-            qpos, qvel = self.q10_to_mj(params, q, qd)
-            data = mjx.make_data(model, device=_local_device()).replace(qpos=qpos.astype(dtype), qvel=qvel.astype(dtype))
-            omega = jnp.asarray(omega_rotor, dtype=q.dtype) * jnp.ones(4, q.dtype)
-            return PlantState(data, omega, jnp.zeros(2, q.dtype))
-
-        return jax.jit(init)
-
-    # ------------------------------------------------------------------ dynamics
-    def step(self, params: PlantParams, state: PlantState, u, f_ext_world=None) -> PlantState:
-        """Advance one period ``dt`` under controller command ``u`` (6,).
-
-        ``f_ext_world``: optional external force on the UAV's centre of mass, world frame [N] (3,)
-        (wind gusts), held over the period.
-        """
-        act = params.actuator
-        cmd = actuators.mix(params.vehicle, act, u)
-        omega = actuators.lag(state.omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
-        tau = actuators.lag(state.tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
-        dtype = state.data.qpos.dtype
-        ctrl = jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(dtype)
-        data = state.data.replace(ctrl=ctrl)
-        if f_ext_world is not None:
-            data = data.replace(xfrc_applied=data.xfrc_applied.at[self.body_uav, 0:3].set(f_ext_world.astype(dtype)))
-        data = mjx.step(self.model(params), data)
-        return PlantState(data, omega, tau)
+    def _controls(self, act, omega, tau, dtype):
+        """MuJoCo's ``ctrl``: the four rotor thrusts [N] and the two arm torques [N m] (gear 1)."""
+        return jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(dtype)
 
     def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:
         """Advance one period with raw MuJoCo ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
         data = mjx.step(self.model(params), state.data.replace(ctrl=ctrl.astype(state.data.qpos.dtype)))
         return state._replace(data=data)
 
-    def compact(self, state: PlantState) -> CompactState:
-        """The part of ``state`` the next step needs (``CompactData``)."""
-        d = state.data
-        return CompactState(CompactData(d.qpos, d.qvel, d.qacc_warmstart, d.time), state.omega_rotor, state.tau_joint)
-
-    def expand(self, params: PlantParams, c: CompactState) -> PlantState:
-        """A full ``PlantState`` from a ``CompactState`` (zeros for what MuJoCo derives in the step)."""
-        data = mjx.make_data(self.model(params), device=_local_device()).replace(qpos=c.data.qpos, qvel=c.data.qvel,
-                                                        qacc_warmstart=c.data.qacc_warmstart, time=c.data.time)
-        return PlantState(data, c.omega_rotor, c.tau_joint)
-
     def measure(self, params: PlantParams, state: PlantState):
         """10-DOF ``(q, q_dot)`` of the current state (see ``measurement.measure``)."""
-        return measure(self.kind, params.vehicle, state.data.qpos, state.data.qvel)
+        return measure(self.kind, params.vehicle, state.data.qpos, state.data.qvel, self._geometry)
 
     def cable_length(self, params: PlantParams, state: PlantState):
         """Hook-to-payload distance [m] (``l_p`` on the rigid plant; the tendon's stretch beyond it)."""
-        return cable_length(self.kind, params.vehicle, state.data.qpos)
+        return cable_length(self.kind, params.vehicle, state.data.qpos, self._geometry)
 
     def payload_position(self, params: PlantParams, state: PlantState):
         """World payload position [m]."""
-        return payload_position(self.kind, params.vehicle, state.data.qpos)
+        return payload_position(self.kind, params.vehicle, state.data.qpos, self._geometry)
 
 
 def hover_state(q_dtype=jnp.float32, p0=(0.0, 0.0, 0.0)):

@@ -30,6 +30,7 @@ from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import PlantParams
 from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.plant.options import PlantOptions
 
 
 class ModelState(NamedTuple):
@@ -63,10 +64,13 @@ class ModelPlant:
     kind = PlantKind.MODEL
 
     def __init__(self, kind: PlantKind | str = PlantKind.MODEL, nominal: PlantParams | None = None,
-                 solver_iterations: int | None = None, ls_iterations: int | None = None, integrator: str | None = None):
+                 solver_iterations: int | None = None, ls_iterations: int | None = None, integrator: str | None = None,
+                 options: PlantOptions | None = None):
         """``nominal`` and the solver settings are the MJX plants' arguments (nothing to build here)."""
         if PlantKind(kind) is not PlantKind.MODEL:
             raise ValueError(f"plant: ModelPlant flies 'model', not {kind!r}")
+        if options is not None and not options.is_default:
+            raise ValueError("plant: options are the tendon plant's; the model plant takes none")
         if integrator not in (None, "RK4"):
             raise ValueError(f"integrator: the model plant integrates with RK4, not {integrator!r}")
 
@@ -87,9 +91,7 @@ class ModelPlant:
     def step(self, params: PlantParams, state: ModelState, u, f_ext_world=None) -> ModelState:
         """Advance one period ``dt`` under the controller command ``u`` (6,): mixer, lags, RK4."""
         act = params.actuator
-        cmd = actuators.mix(params.vehicle, act, u)
-        omega = actuators.lag(state.omega_rotor, cmd.omega_cmd, act.tau_rotor, act.dt)
-        tau = actuators.lag(state.tau_joint, cmd.tau_joint_cmd, act.tau_joint_lag, act.dt)
+        omega, tau = actuators.lagged_command(params.vehicle, act, state.omega_rotor, state.tau_joint, u)
         thrusts, tau_applied = self._ctrl(params, omega, tau)
         u_applied = jnp.concatenate([actuators.allocation_matrix(act).astype(omega.dtype) @ thrusts, tau_applied])
         q, qd = rk4(params, state.q, state.qd, u_applied.astype(state.q.dtype), act.dt, f_ext_world)

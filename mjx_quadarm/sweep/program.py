@@ -238,10 +238,12 @@ _PLANTS: dict = {}
 
 
 def plant_for(spec):
-    key = (spec.plant, spec.solver_iterations, spec.ls_iterations, str(float_dtype()))  # MJX fields take the dtype
+    key = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
+           spec.contacts, str(float_dtype()))  # MJX fields take the dtype
     if key not in _PLANTS:
         _PLANTS[key] = make_plant(spec.plant, solver_iterations=spec.solver_iterations,
-                                   ls_iterations=spec.ls_iterations)
+                                   ls_iterations=spec.ls_iterations, options=spec.plant_options,
+                                   user=spec.user_model, contacts=spec.contacts)
     return _PLANTS[key]
 
 
@@ -266,7 +268,9 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     replicated = NamedSharding(mesh, PartitionSpec())
     nd = len(devices)
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
-    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.noise_on, spec.gust_on, spec.design_on,
+    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
+                 spec.contacts, spec.noise_on,
+                 spec.gust_on, spec.design_on,
                  LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"
     mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,

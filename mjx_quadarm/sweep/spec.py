@@ -28,9 +28,10 @@ is raised as ``SpecError`` (a ``ValueError``).
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,12 +45,16 @@ from mjx_quadarm.core.spec_fields import read_spec_text
 from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.loop.montecarlo import Gust, Perturbation, SensorNoise
 from mjx_quadarm.model import limits
+from mjx_quadarm.plant import options as plant_options
+from mjx_quadarm.plant import user_mjcf
 from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.plant.options import PlantOptions
 from mjx_quadarm.sweep import design, tune_spec
 from mjx_quadarm.sweep.tune_spec import TuneSpec
 from mjx_quadarm.sysid.pipeline import load_models
 
 ESTIMATORS = ("none", "rls")
+VARIANTS_DIR = "variants"  # a spec with [variants] sweeps each into OUT/variants/<name>
 MODELS = ("nominal", "identified", "hybrid")
 
 
@@ -98,6 +103,14 @@ class SweepSpec:
     # [sensitivity]: derivatives at one design point after the sweep (``tune.sensitivity``); they do
     # not change the rows, so they stay out of the config hash
     sensitivity: design.SensitivityPoint | None = field(default=None, compare=False)
+    plant_options: PlantOptions = PlantOptions()  # [plant]: the tendon plant's modeling choices (plant.options)
+    # plant = "mjcf": the user's file ([plant] mjcf, its SHA-256 hashed), its map and contacts
+    mjcf_path: str | None = None
+    mjcf_sha256: str | None = None
+    contacts: bool = False
+    user_model: object = field(default=None, compare=False)  # plant.user_mjcf.UserModel, loaded and checked
+    # [variants]: named option sets, one sub-sweep each (``variants_of``); empty for a plain spec
+    variants: tuple[tuple[str, PlantOptions], ...] = ()
 
     @property
     def has_tuned(self) -> bool:
@@ -133,6 +146,10 @@ class SweepSpec:
                              **({"corner_radius": list(e.corner_radius)}
                                 if e.corner_radius != (traj.SQUARE_RADIUS,) else {})}
                             for e in self.experiments],
+            **({"plant_options": self.plant_options.as_dict()} if not self.plant_options.is_default else {}),
+            **({"mjcf": {"sha256": self.mjcf_sha256, "map": self.user_model.vehicle_map._asdict(),
+                         "contacts": self.contacts}} if self.mjcf_path else {}),
+            **({"variants": {n: o.as_dict() for n, o in self.variants}} if self.variants else {}),
             **({"tune": self.tune.normalized()} if self.tune else {}),
             **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
                if self.gains_path and self.tuned_gains is not None else {}),
@@ -289,7 +306,8 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
-    F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator", "sensitivity"})
+    F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator", "sensitivity", "plant",
+                               "variants"})
     est_doc = doc.get("estimator", {})
     if not isinstance(est_doc, dict):
         raise SpecError("estimator: must be a table [estimator]")
@@ -364,10 +382,14 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
             raise SpecError(str(e)) from None
         gains_path = str(gp)
     sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
+    options, variants = _plant_options(doc, plant)
+    mjcf_path, mjcf_sha256, contacts, user_model = _user_plant(doc, plant, source)
     spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, base_seed,
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
                      tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
-                     design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None)
+                     design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,
+                     plant_options=options, variants=variants, mjcf_path=mjcf_path, mjcf_sha256=mjcf_sha256,
+                     contacts=contacts, user_model=user_model)
     if spec.has_tuned and tune is None and gains_path is None:
         e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
@@ -377,6 +399,72 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         raise SpecError(f"experiment: the grid expands to {n:,} rollouts, more than the {F.MAX_ROWS:,} one sweep may "
                         f"hold in memory; split it into several specs")
     return spec
+
+
+def _options(table, path: str) -> PlantOptions:
+    if not isinstance(table, dict):
+        raise SpecError(f"{path}: must be a table of plant options")
+    try:
+        return plant_options.from_table(table, path)
+    except ValueError as e:
+        raise SpecError(str(e)) from None
+
+
+USER_KEYS = ("mjcf", "contacts", "map")  # [plant] keys of plant = "mjcf" (the rest are options)
+
+
+def _user_plant(doc: dict, plant: PlantKind, source: str):
+    """``(path, sha256, contacts, UserModel)`` of ``plant = "mjcf"`` (``[plant] mjcf``, ``[plant.map]``),
+    loaded and checked; ``(None, None, False, None)`` for the other plants."""
+    t = doc.get("plant", {})
+    if plant is not PlantKind.MJCF:
+        for k in USER_KEYS:
+            if k in t:
+                raise SpecError(f"plant.{k}: only with sweep.plant = \"mjcf\" (a vehicle of your own)")
+        return None, None, False, None
+    if "mjcf" not in t or not isinstance(t["mjcf"], str):
+        raise SpecError("plant.mjcf: sweep.plant = \"mjcf\" needs the path of your MJCF file (relative to the spec)")
+    path = Path(t["mjcf"])
+    if not path.is_absolute() and source != "<string>":
+        path = Path(source).parent / path
+    contacts = t.get("contacts", False)
+    if not isinstance(contacts, bool):
+        raise SpecError(f"plant.contacts: must be true or false, got {contacts!r}")
+    try:
+        user = user_mjcf.load(path, user_mjcf.parse_map(t.get("map"), "plant.map"))
+    except ValueError as e:
+        raise SpecError(str(e)) from None
+    return str(path), hashlib.sha256(path.read_bytes()).hexdigest(), contacts, user
+
+
+def _plant_options(doc: dict, plant: PlantKind):
+    """``[plant]`` (the options of every row) and ``[variants]`` (named option sets on top of them;
+    ``"authors"`` names the authors' set, ``plant.options.AUTHORS``)."""
+    table = doc.get("plant", {})
+    if not isinstance(table, dict):
+        raise SpecError("plant: must be a table [plant]")
+    base = _options({k: v for k, v in table.items() if k not in USER_KEYS}, "plant")
+    variants = []
+    vt = doc.get("variants", {})
+    if not isinstance(vt, dict):
+        raise SpecError("variants: must be a table [variants] of name = { options } entries")
+    for name, table in vt.items():
+        path = f"variants.{name}"
+        if table == "authors":
+            variants.append((name, plant_options.AUTHORS))
+            continue
+        variants.append((name, _options({**base.as_dict(), **table} if isinstance(table, dict) else table, path)))
+    if plant is not PlantKind.TENDON and (not base.is_default or variants):
+        raise SpecError(f"plant: options are the tendon plant's; sweep.plant is {plant.value!r}")
+    return base, tuple(variants)
+
+
+def variants_of(spec: SweepSpec):
+    """``(name, spec)`` of each variant of a spec with ``[variants]`` (each a plain spec with that
+    variant's options, named ``<spec>-<variant>``), or ``[(None, spec)]`` for a plain spec."""
+    if not spec.variants:
+        return [(None, spec)]
+    return [(n, replace(spec, name=f"{spec.name}-{n}", plant_options=o, variants=())) for n, o in spec.variants]
 
 
 def load(path: str | Path) -> SweepSpec:

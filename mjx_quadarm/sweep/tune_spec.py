@@ -96,9 +96,11 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
         raise SpecError(f"tune.mode: unknown swing mode {g['mode']!r}; choose from none, arm, uav, coop") from None
     try:
         plant = PlantKind(g["plant"])
+        if plant is PlantKind.MJCF:
+            raise ValueError
     except ValueError:
-        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; choose from "
-                        f"{', '.join(k.value for k in PlantKind)}") from None
+        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; the tuner trains on "
+                        f"{', '.join(k.value for k in PlantKind if k is not PlantKind.MJCF)}") from None
     steps = F.integer(g["steps"], "tune.steps", 1)
     lr, clip = F.number(g["learning_rate"], "tune.learning_rate"), F.number(g["clip_norm"], "tune.clip_norm")
     for name, v in (("learning_rate", lr), ("clip_norm", clip)):
