@@ -118,3 +118,45 @@ def test_variants_inherit_plant_and_default_specs_hash_as_before():
     assert s2.plant_options == AUTHORS and not s2.variants
     plain = parse(SPEC.format(plant="", variants=""))
     assert "plant_options" not in plain.normalized() and "variants" not in plain.normalized()
+
+
+STUDY = """
+[sweep]
+name = "study"
+seeds = 1
+[variants]
+ours = {}
+spring = { cable = "spring", cable_stiffness = 500.0 }
+[[experiment]]
+name = "e"
+scenario = "figure8"
+controllers = ["pd"]
+m_p = [0.24]
+l_p = [1.15]
+horizon_s = 7.0
+"""
+
+
+@pytest.mark.slow  # two sweep programs (one per variant): about 2 min on 2 cores
+def test_a_variants_study_sweeps_each_variant_and_reports_their_effects(tmp_path):
+    """Each variant into its own sweep folder, rows with a variant column, the study's report; the
+    variant ``ours`` flies the rows of the plain spec (the same program), and the spring cable
+    stretches where the constraint does not."""
+    from mjx_quadarm import commands
+    from mjx_quadarm.analysis import fidelity
+    from mjx_quadarm.sweep import engine
+
+    (tmp_path / "s.toml").write_text(STUDY)
+    res = commands.sweep(tmp_path / "s.toml", tmp_path / "out", progress=False)
+    rows = res.rows
+    assert list(dict.fromkeys(rows["variant"])) == ["ours", "spring"] and len(rows) == 2
+    assert (tmp_path / "out" / "variants" / "spring" / "manifest.json").is_file()
+    stretch = rows.set_index("variant")["tendon_stretch_max"]
+    assert stretch["ours"] < 1e-3 < 2e-3 < stretch["spring"]
+    plain = engine.sweep(parse(STUDY.replace("[variants]\nours = {}\n", "").replace(
+        'spring = { cable = "spring", cable_stiffness = 500.0 }\n', "")), tmp_path / "plain", progress=False).rows
+    ours = rows[rows["variant"] == "ours"]
+    for c in ("rms_error_m", "max_swing_deg", "tendon_stretch_max", "max_yaw_deg"):
+        assert ours[c].iloc[0] == plain[c].iloc[0], c
+    report = fidelity.write_study_report(tmp_path / "out").read_text()
+    assert "## What the modeling choices change" in report and "| spring |" in report
