@@ -19,6 +19,7 @@ import pandas as pd
 
 from mjx_quadarm.analysis import load
 from mjx_quadarm.analysis.tables import markdown_lines, mean_ci_text, t975
+from mjx_quadarm.plant.options import PlantOptions
 from mjx_quadarm.sweep.spec import VARIANTS_DIR
 
 REFERENCE = "ours"
@@ -153,7 +154,12 @@ def section(rows: pd.DataFrame, names, options: dict | None = None) -> list[str]
              "the laws must tolerate.", ""]
     if options:
         lines += ["| variant | plant options |", "| --- | --- |"]
-        lines += [f"| {n} | {options.get(n) or 'none (SPEC section 3)'} |" for n in names]
+        default = PlantOptions().as_dict()
+
+        def changed(o):  # the options a variant sets (the rest are the tendon plant's)
+            return ", ".join(f"{k} = {v}" for k, v in (o or {}).items() if default.get(k) != v) or "none (SPEC section 3)"
+
+        lines += [f"| {n} | {changed(options.get(n))} |" for n in names]
         lines.append("")
     lines += ["### The largest effects", "", *_largest_effects(rows, names), "",
               "### mcg/coop − mcg/uav (the coupling's own benefit), max swing [deg]", "",
