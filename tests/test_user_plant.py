@@ -51,6 +51,15 @@ def test_yaw_signs_must_alternate(tmp_path):
         U.load(tmp_path / "v.xml", U.parse_map(MAP))
 
 
+def test_a_rotor_that_is_not_a_motor_is_refused(tmp_path):
+    xml = XML.read_text().replace('<motor name="m_rr" site="motor_rr" gear="0 0 8.25 0 0 0.1452" ctrlrange="0 1"/>',
+                                  '<general name="m_rr" site="motor_rr" gear="0 0 8.25 0 0 0.1452" ctrlrange="0 1" '
+                                  'dyntype="filter" dynprm="0.03"/>')
+    (tmp_path / "v.xml").write_text(xml)
+    with pytest.raises(ValueError, match=r"^plant\.map\.rotors\[2\]: actuator 'm_rr' is not a motor"):
+        U.load(tmp_path / "v.xml", U.parse_map(MAP))
+
+
 def test_the_spec_needs_file_and_map_and_the_cli_says_so_in_one_line(tmp_path):
     text = TOML.read_text()
     with pytest.raises(SpecError, match=r"^plant\.mjcf: sweep\.plant = \"mjcf\" needs the path"):
