@@ -146,6 +146,10 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     pd.testing.assert_frame_equal(cpu_rows[same], rows[same])
     assert replace(paper_cpu, name=paper.name, chunk_size=paper.chunk_size, source="", tune=None, gains_path=None,
                    tuned_gains=None).normalized() == replace(paper, source="", tune=None).normalized()
+    paper_gpu = spec.load(ROOT / "sweeps" / "paper_gpu.toml")  # paper_cpu's rows in one GPU chunk (results/paper_gpu)
+    assert paper_gpu.chunk_size >= spec.n_rows(paper_cpu)
+    assert replace(paper_gpu, name=paper_cpu.name, chunk_size=paper_cpu.chunk_size, source="").normalized() == \
+        replace(paper_cpu, source="").normalized()
     assert set(rows.loc[rows.controller == "pd", "k_coup"]) == {0.0}
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all() and paper.tune is not None
     assert sorted(set(rows.loc[(rows["mode"] == "coop") & (rows.controller == "mcg"), "k_coup"])) == [0.0, 0.25, 0.5, 0.75, 1.0]
