@@ -93,29 +93,53 @@ def _results(df: pd.DataFrame) -> pd.DataFrame:
     return df[[c for c in df.columns if c not in drop]]
 
 
+def _timed_run(args, fake, rows_dir: Path) -> tuple[float, float]:
+    """A clean run to the end: (seconds to its first chunk file, seconds in all)."""
+    t0 = time.perf_counter()
+    p = _child(args, fake)
+    t_first = None
+    while True:
+        try:
+            _, err = p.communicate(timeout=0.02)
+            break
+        except subprocess.TimeoutExpired:
+            if t_first is None and rows_dir.exists() and any(rows_dir.glob("chunk-*.parquet")):
+                t_first = time.perf_counter() - t0
+    t_run = time.perf_counter() - t0
+    assert p.returncode == 0, err
+    return (t_run if t_first is None else t_first), t_run
+
+
 def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0.9)):
-    """``iterations`` runs, each SIGKILLed after a random fraction (``window_s``) of the clean run's
-    time (start-up, compiling, chunks and writes alike), then one run to the end."""
+    """``iterations`` runs, each SIGKILLed after a random fraction (``window_s``) of the time that run
+    would take to the end (start-up, compiling, chunks and writes alike), then one run to the end.
+
+    A resumed run has only the chunks left to do: its length is the start-up plus its share of the
+    chunks, both measured on this machine by a clean run with the compile cache warm. (Drawing the
+    kills over a whole clean run instead let late runs finish before their kill: 4 of 10 killed on a
+    2-core AMD EPYC.)"""
     spec = tmp_path / "s.toml"
     spec.write_text(SPEC)
     ref = tmp_path / "ref"
     p = _child(["sweep", str(spec), "--out", str(ref), "--no-progress"], fake)
     _, err = p.communicate(timeout=1200)
     assert p.returncode == 0, err
-    t0 = time.perf_counter()  # a second clean run, with the compile cache warm, times a resumed run
-    p = _child(["sweep", str(spec), "--out", str(tmp_path / "warm"), "--no-progress"], fake)
-    _, err = p.communicate(timeout=1200)
-    t_run = time.perf_counter() - t0  # kills are drawn over this machine's own run time
-    assert p.returncode == 0, err
+    warm = tmp_path / "warm"  # a second clean run, with the compile cache warm, times a resumed run
+    t_first, t_run = _timed_run(["sweep", str(spec), "--out", str(warm), "--no-progress"], fake, warm / "rows")
+    n_chunks = len(list((warm / "rows").glob("chunk-*.parquet")))
+    t_chunks = (t_run - t_first) * n_chunks / max(n_chunks - 1, 1)  # every chunk, the first included
+    t_start = max(t_run - t_chunks, 0.1 * t_run)  # start-up and the cached compile
     want = _rows(ref)
-    assert len(want) == 12
+    assert len(want) == 12 and n_chunks == 6
     out = tmp_path / "out"
     rng = np.random.default_rng(2026)
     kills = 0
     for i in range(iterations):
+        n_done = len(list((out / "rows").glob("chunk-*.parquet"))) if (out / "rows").exists() else 0
+        t_expected = t_start + t_chunks * (n_chunks - n_done) / n_chunks
         p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
         # random moments over a whole run: starting, compiling, between chunks, during a write
-        time.sleep(float(rng.uniform(*window_s)) * t_run)
+        time.sleep(float(rng.uniform(*window_s)) * t_expected)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             kills += 1
@@ -123,6 +147,7 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
         assert p.returncode in (0, -signal.SIGKILL), p.returncode
         if (out / "rows").exists() and any((out / "rows").glob("chunk-*.parquet")):
             _rows(out)  # readable after every kill (temporaries are hidden)
+    print(f"{kills} of {iterations} runs killed")
     assert kills >= iterations // 2, f"only {kills} of {iterations} runs were killed: widen the window"
     p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
     _, err = p.communicate(timeout=1200)
