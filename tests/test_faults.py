@@ -93,6 +93,11 @@ def _results(df: pd.DataFrame) -> pd.DataFrame:
     return df[[c for c in df.columns if c not in drop]]
 
 
+def _n_chunks(rows_dir: Path) -> int:
+    """Chunk files written so far (a temporary is not one)."""
+    return len(list(rows_dir.glob("chunk-*.parquet")))
+
+
 def _timed_run(args, fake, rows_dir: Path) -> tuple[float, float]:
     """A clean run to the end: (seconds to its first chunk file, seconds in all)."""
     t0 = time.perf_counter()
@@ -103,7 +108,7 @@ def _timed_run(args, fake, rows_dir: Path) -> tuple[float, float]:
             _, err = p.communicate(timeout=0.02)
             break
         except subprocess.TimeoutExpired:
-            if t_first is None and rows_dir.exists() and any(rows_dir.glob("chunk-*.parquet")):
+            if t_first is None and _n_chunks(rows_dir):
                 t_first = time.perf_counter() - t0
     t_run = time.perf_counter() - t0
     assert p.returncode == 0, err
@@ -126,7 +131,7 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
     assert p.returncode == 0, err
     warm = tmp_path / "warm"  # a second clean run, with the compile cache warm, times a resumed run
     t_first, t_run = _timed_run(["sweep", str(spec), "--out", str(warm), "--no-progress"], fake, warm / "rows")
-    n_chunks = len(list((warm / "rows").glob("chunk-*.parquet")))
+    n_chunks = _n_chunks(warm / "rows")
     t_chunks = (t_run - t_first) * n_chunks / max(n_chunks - 1, 1)  # every chunk, the first included
     t_start = max(t_run - t_chunks, 0.1 * t_run)  # start-up and the cached compile
     want = _rows(ref)
@@ -135,8 +140,7 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
     rng = np.random.default_rng(2026)
     kills = 0
     for i in range(iterations):
-        n_done = len(list((out / "rows").glob("chunk-*.parquet"))) if (out / "rows").exists() else 0
-        t_expected = t_start + t_chunks * (n_chunks - n_done) / n_chunks
+        t_expected = t_start + t_chunks * (n_chunks - _n_chunks(out / "rows")) / n_chunks
         p = _child(["sweep", str(spec), "--out", str(out), "--no-progress"], fake)
         # random moments over a whole run: starting, compiling, between chunks, during a write
         time.sleep(float(rng.uniform(*window_s)) * t_expected)
@@ -145,7 +149,7 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
             kills += 1
         p.communicate(timeout=600)
         assert p.returncode in (0, -signal.SIGKILL), p.returncode
-        if (out / "rows").exists() and any((out / "rows").glob("chunk-*.parquet")):
+        if _n_chunks(out / "rows"):
             _rows(out)  # readable after every kill (temporaries are hidden)
     print(f"{kills} of {iterations} runs killed")
     assert kills >= iterations // 2, f"only {kills} of {iterations} runs were killed: widen the window"
