@@ -75,14 +75,17 @@ def _time(fn, args, repeats: int):
     return best
 
 
-def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: int, n_steps: int, repeats: int):
-    """The sweep's own program (``sweep.program.Program``, every row as data), one call of ``n_steps`` steps."""
+def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: int, n_steps: int, repeats: int,
+                     batching: str = "vmap"):
+    """The sweep's own program (``sweep.program.Program``, every row as data, batched by ``batching``), one
+    call of ``n_steps`` steps."""
     import jax
 
     from mjx_quadarm.sweep.program import Program, monte_carlo
 
     spec = _bench_spec(plant_name)
-    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps, design_on=spec.design_on)
+    prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps, design_on=spec.design_on,
+                   batching=batching)
     mc = monte_carlo(spec)
     args = jax.device_put(_inputs(batch, controller, n_steps, mode))
     carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
@@ -131,7 +134,7 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
     return batch * n_windows * window_steps / seconds, t_compile
 
 
-def physics_rate(plant, batch: int, n_steps: int, repeats: int):
+def physics_rate(plant, batch: int, n_steps: int, repeats: int, batching: str = "vmap"):
     """The plant's physics only (``mjx.step``; the model plant's RK4), same batched model fields as the
     closed loop, constant hover thrust."""
     import jax
@@ -152,7 +155,9 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int):
         final, _ = jax.lax.scan(lambda s, _: (plant.step_wrench(pp, s, ctrl), None), state, None, length=n_steps)
         return plant.compact(final)
 
-    fn = jax.vmap(one)
+    from mjx_quadarm.sweep.program import BATCHINGS
+
+    fn = BATCHINGS[batching](one)
     args = jax.device_put((inp.m_p, inp.l_p))
     t0 = time.perf_counter()
     from mjx_quadarm.core.numerics import precise
@@ -185,7 +190,7 @@ def _proxies(compiled, batch: int, carry_bytes: float) -> dict:
             **hlo_counts(compiled.as_text()), "carry_bytes_per_vehicle": carry_bytes / batch}
 
 
-def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int) -> dict:
+def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int, batching: str = "vmap") -> dict:
     """Proxies that move with GPU time, of one compiled vmapped step (no scan), per vehicle-step:
     ``{"closed_loop": {...}, "physics_mjx": {...}}`` with XLA's flops and bytes accessed
     (``compiled.cost_analysis()``), the fusions, custom calls and while loops of the optimized HLO,
@@ -195,10 +200,11 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
     import jax.numpy as jnp
 
     from mjx_quadarm.core.numerics import precise
-    from mjx_quadarm.sweep.program import Program, monte_carlo
+    from mjx_quadarm.sweep.program import BATCHINGS, Program, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1, design_on=spec.design_on)
+    batch_fn = BATCHINGS[batching]
     mc = monte_carlo(spec)
     inp = jax.device_put(_inputs(batch, controller, 1000, mode))
     carry = jax.jit(jax.vmap(prog._init_one, in_axes=(None, 0)))(mc, inp)
@@ -214,9 +220,9 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int)
     nbytes = lambda t: float(sum(x.nbytes for x in jax.tree_util.tree_leaves(t)))  # noqa: E731
     state = jax.jit(jax.vmap(plant.expand))(pp, carry.plant)  # the full plant state the physics step takes
     with precise():
-        c_closed = jax.jit(jax.vmap(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
+        c_closed = jax.jit(batch_fn(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
             pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
-        c_phys = jax.jit(jax.vmap(physics)).lower(pp, state).compile()
+        c_phys = jax.jit(batch_fn(physics)).lower(pp, state).compile()
     return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
             "physics_mjx": _proxies(c_phys, batch, nbytes(state))}
 
@@ -325,7 +331,8 @@ def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n
 def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "mcg", mode: str = "coop",
           n_steps: int | None = None, repeats: int = 2, cpu_baseline: bool = True, cpu_batches=None,
           cpu_steps: int = 100, workers: int | None = None, out: str | Path = "results/bench", progress=print,
-          proxies_only: bool = False, proxy_batches=None, gradient: bool = False, gradient_steps: int = 200):
+          proxies_only: bool = False, proxy_batches=None, gradient: bool = False, gradient_steps: int = 200,
+          batchings=None):
     """Python API of ``quadarm bench``; returns the table (a DataFrame) and writes Parquet and a plot.
 
     Every closed-loop and physics row carries the cost proxies of its step (``step_proxies``:
@@ -333,7 +340,9 @@ def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "
     ``proxies_only`` records them without timing (rates NaN, no CPU baseline). ``gradient`` adds the
     tuner's reverse-mode gradient (``gradient_rate``: two windows of ``gradient_steps`` per vehicle). ``proxy_batches``
     limits the proxies to those batch sizes (each costs two compiles of its own; on a GPU the
-    default is the smallest batch only, since the counts per vehicle-step hardly move with it)."""
+    default is the smallest batch only, since the counts per vehicle-step hardly move with it).
+    ``batchings``: how the program is batched (``sweep.program.BATCHINGS``), each measured side by
+    side (default: vmap and soa on a GPU, vmap on the CPU); every row also gives its time per step."""
     import jax
     import mujoco
 
@@ -347,6 +356,7 @@ def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "
     cpu_batches = tuple(cpu_batches or ((1024,) if on_gpu else (64,)))
     if proxy_batches is None:
         proxy_batches = (min(batches),) if on_gpu and not proxies_only else batches
+    batchings = tuple(batchings or (("vmap", "soa") if on_gpu else ("vmap",)))
     common = {"controller": f"{controller}/{mode}", "device": f"{dev.platform}:{dev.device_kind}",
               "cpu": cpu_model(), "n_cpu": os.cpu_count(), "jax_version": jax.__version__,
               "mujoco_version": mujoco.__version__, "package_version": __version__,
@@ -354,40 +364,16 @@ def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "
     records = []
     for plant_name in plants:
         plant = make_plant(plant_name)
-        for b in batches:
-            try:
-                prox = step_proxies(plant, plant_name, controller, mode, b) if b in proxy_batches else {}
-            except Exception as e:  # out of memory at the largest batches: record and go on
-                progress(f"{plant_name:6s} proxies      batch {b:>7d}: failed ({type(e).__name__})")
-                prox = {}
-            kinds = [("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps, repeats)),
-                     ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats))]
-            if gradient:
-                kinds.append(("gradient", lambda: gradient_rate(plant, b, gradient_steps, repeats)))
-            for kind, fn in kinds:
-                p = prox.get(kind, dict.fromkeys(PROXY_COLUMNS, np.nan))
-                if kind in prox:
-                    progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {p['flops_per_vstep']:.3g} flops, "
-                             f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
-                             f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "
-                             f"carry {p['carry_bytes_per_vehicle']:.0f} bytes")
-                rate, t_compile, error = np.nan, np.nan, ""
-                if not proxies_only:
-                    try:
-                        rate, t_compile = fn()
-                        progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s "
-                                 f"(compile {t_compile:.1f} s)")
-                    except Exception as e:  # out of memory at the largest batches: record and go on
-                        progress(f"{plant_name:6s} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
-                        error = str(e)[:200]
-                records.append({**common, "kind": kind, "plant": plant_name, "batch": b, "n_steps": n_steps,
-                                "steps_per_s": rate, "compile_s": t_compile, "workers": 0, "error": error, **p})
+        for batching in batchings:
+            for b in batches:
+                records += _bench_point(plant, plant_name, controller, mode, b, n_steps, repeats, batching, common,
+                                        b in proxy_batches, proxies_only, gradient, gradient_steps, progress)
                 _write_partial(records, out, on_gpu, proxies_only)  # what a call cut short still keeps
         if cpu_baseline and not proxies_only and hasattr(plant, "mj_model"):  # MuJoCo C: the MJCF plants
             for b in cpu_batches:
                 rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
                 progress(f"{plant_name:6s} {'cpu_mujoco_c':12s} batch {b:>7d}: {rate:.3g} steps/s ({nw} workers)")
-                records.append({**common, "kind": "cpu_mujoco_c", "plant": plant_name, "batch": b,
+                records.append({**common, "kind": "cpu_mujoco_c", "plant": plant_name, "batching": "", "batch": b,
                                 "n_steps": cpu_steps, "steps_per_s": rate, "compile_s": np.nan, "workers": nw,
                                 "error": ""})
                 _write_partial(records, out, on_gpu, proxies_only)
@@ -395,6 +381,43 @@ def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "
     if not proxies_only:
         plot_bench(df, Path(out) / f"bench-{'gpu' if on_gpu else 'cpu'}.png")
     return df
+
+
+def _bench_point(plant, plant_name, controller, mode, b, n_steps, repeats, batching, common, with_proxies,
+                 proxies_only, gradient, gradient_steps, progress) -> list:
+    """The rows of one (plant, batching, batch): closed loop, physics and (optionally) the gradient."""
+    tag = f"{plant_name:6s} {batching:4s}"
+    try:
+        prox = step_proxies(plant, plant_name, controller, mode, b, batching) if with_proxies else {}
+    except Exception as e:  # out of memory at the largest batches: record and go on
+        progress(f"{tag} proxies      batch {b:>7d}: failed ({type(e).__name__})")
+        prox = {}
+    kinds = [("closed_loop", lambda: closed_loop_rate(plant, plant_name, controller, mode, b, n_steps, repeats,
+                                                      batching)),
+             ("physics_mjx", lambda: physics_rate(plant, b, n_steps, repeats, batching))]
+    if gradient and batching == "vmap":  # the tuner batches its windows with jax.vmap
+        kinds.append(("gradient", lambda: gradient_rate(plant, b, gradient_steps, repeats)))
+    records = []
+    for kind, fn in kinds:
+        p = prox.get(kind, dict.fromkeys(PROXY_COLUMNS, np.nan))
+        if kind in prox:
+            progress(f"{tag} {kind:12s} batch {b:>7d}: {p['flops_per_vstep']:.3g} flops, "
+                     f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
+                     f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "
+                     f"carry {p['carry_bytes_per_vehicle']:.0f} bytes")
+        rate, t_compile, error = np.nan, np.nan, ""
+        if not proxies_only:
+            try:
+                rate, t_compile = fn()
+                progress(f"{tag} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s, {b / rate * 1e6:.1f} us a step "
+                         f"(compile {t_compile:.1f} s)")
+            except Exception as e:  # out of memory at the largest batches: record and go on
+                progress(f"{tag} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
+                error = str(e)[:200]
+        records.append({**common, "kind": kind, "plant": plant_name, "batching": batching, "batch": b,
+                        "n_steps": n_steps, "steps_per_s": rate, "us_per_step": b / rate * 1e6,
+                        "compile_s": t_compile, "workers": 0, "error": error, **p})
+    return records
 
 
 def _write_partial(records, out, on_gpu: bool, proxies_only: bool):
@@ -412,12 +435,15 @@ def ratios(df):
     """Closed loop / physics per (plant, batch); best MJX closed loop / best CPU baseline per plant."""
     import pandas as pd
 
-    piv = df.pivot_table(index=["plant", "batch"], columns="kind", values="steps_per_s")
+    df = df.assign(batching=df["batching"].fillna("vmap")) if "batching" in df else df.assign(batching="vmap")
+    piv = df[df["kind"] != "cpu_mujoco_c"].pivot_table(index=["plant", "batching", "batch"], columns="kind",
+                                                       values="steps_per_s")
     rows = []
-    for (plant, b), r in piv.iterrows():
+    for (plant, batching, b), r in piv.iterrows():
         if np.isnan(r.get("closed_loop", np.nan)) and np.isnan(r.get("physics_mjx", np.nan)):
             continue  # a batch of the CPU baseline alone
-        rows.append({"plant": plant, "batch": b, "closed_loop": r.get("closed_loop", np.nan),
+        rows.append({"plant": plant, "batching": batching, "batch": b, "closed_loop": r.get("closed_loop", np.nan),
+                     "us_per_step closed": b / r.get("closed_loop", np.nan) * 1e6,
                      "physics_mjx": r.get("physics_mjx", np.nan),
                      "closed/physics": r.get("closed_loop", np.nan) / r.get("physics_mjx", np.nan),
                      **({"gradient": r["gradient"]} if "gradient" in r else {})})
@@ -434,13 +460,15 @@ def proxy_table(df):
     import pandas as pd
 
     rows = []
-    for (plant, b), g in df[df["kind"].isin(["closed_loop", "physics_mjx"])].groupby(["plant", "batch"]):
+    df = df.assign(batching=df["batching"].fillna("vmap")) if "batching" in df else df.assign(batching="vmap")
+    for (plant, batching, b), g in df[df["kind"].isin(["closed_loop", "physics_mjx"])].groupby(
+            ["plant", "batching", "batch"]):
         k = g.set_index("kind")
         if not {"closed_loop", "physics_mjx"} <= set(k.index) or "flops_per_vstep" not in k \
                 or k["flops_per_vstep"].isna().all():  # no proxies measured at this batch
             continue
         c, p = k.loc["closed_loop"], k.loc["physics_mjx"]
-        rows.append({"plant": plant, "batch": b, "flops closed": c["flops_per_vstep"], "flops physics": p["flops_per_vstep"],
+        rows.append({"plant": plant, "batching": batching, "batch": b, "flops closed": c["flops_per_vstep"], "flops physics": p["flops_per_vstep"],
                      "bytes closed": c["bytes_per_vstep"], "bytes physics": p["bytes_per_vstep"],
                      "bytes controller": c["bytes_per_vstep"] - p["bytes_per_vstep"],
                      "fusions closed": c["n_fusions"], "fusions physics": p["n_fusions"],
@@ -457,9 +485,11 @@ def plot_bench(df, path):
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     styles = {"closed_loop": "-o", "physics_mjx": "--s", "cpu_mujoco_c": ":^", "gradient": "-.x"}
-    for (plant, kind), g in df.dropna(subset=["steps_per_s"]).groupby(["plant", "kind"]):
+    df = df.assign(batching=df["batching"].fillna("")) if "batching" in df else df.assign(batching="")
+    for (plant, kind, batching), g in df.dropna(subset=["steps_per_s"]).groupby(["plant", "kind", "batching"]):
         g = g.sort_values("batch")
-        ax.plot(g["batch"], g["steps_per_s"], styles.get(kind, "-"), label=f"{plant}: {kind}")
+        label = f"{plant}: {kind}" + (f" ({batching})" if batching else "")
+        ax.plot(g["batch"], g["steps_per_s"], styles.get(kind, "-"), label=label)
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("batch size [vehicles]")

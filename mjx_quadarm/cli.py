@@ -270,6 +270,10 @@ def _cmd_bench(args) -> int:
     batches = _ints(args.batches, "batches") if args.batches else None
     cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
     proxy_batches = _ints(args.proxy_batches, "proxy-batches") if args.proxy_batches else None
+    batchings = tuple(b.strip() for b in args.batching.split(",") if b.strip()) if args.batching else None
+    for b in batchings or ():
+        if b not in ("vmap", "soa"):
+            raise UsageError(f"batching: unknown batching {b!r}; choose from vmap, soa")
     for name in ("steps", "cpu_steps", "repeats", "workers", "gradient_steps"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -277,9 +281,11 @@ def _cmd_bench(args) -> int:
     enable_compile_cache()
     df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
                      cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only,
-                     proxy_batches=proxy_batches, gradient=args.gradient, gradient_steps=args.gradient_steps)
+                     proxy_batches=proxy_batches, gradient=args.gradient, gradient_steps=args.gradient_steps,
+                     batchings=batchings)
     per_batch, best = bench.ratios(df)
-    print(format_table(df[["kind", "plant", "batch", "n_steps", "steps_per_s", "compile_s", "workers"]]))
+    print(format_table(df[["kind", "plant", "batching", "batch", "n_steps", "steps_per_s", "us_per_step", "compile_s",
+                           "workers"]]))
     print()
     print(format_table(bench.proxy_table(df)))
     print()
@@ -393,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 1x1,1xN,Nx1 for N usable cores, and gpu if there is one)")
     p.add_argument("--proxy-batches", default=None,
                    help="comma-separated batches whose proxies are recorded (default: all on CPU, the smallest on GPU)")
+    p.add_argument("--batching", default=None,
+                   help="comma-separated batchings measured side by side: vmap, soa (default: both on GPU, vmap on CPU)")
     p.add_argument("--out", default="results/bench", help="output folder (default results/bench)")
     p.set_defaults(func=_cmd_bench)
     return parser

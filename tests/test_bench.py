@@ -40,3 +40,22 @@ def test_scaling_refuses_a_bad_layout_in_one_line(tmp_path, capsys):
     assert cli.main(["bench", "--scaling", "--layouts", "1x1,3y1", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "layouts" in err[0] and "3y1" in err[0], err
+
+
+def test_ratios_keep_the_batchings_apart():
+    df = pd.DataFrame([
+        {"plant": "model", "kind": k, "batching": b, "batch": 4096, "steps_per_s": r}
+        for k, b, r in (("closed_loop", "vmap", 6.0e6), ("physics_mjx", "vmap", 1.0e7),
+                        ("closed_loop", "soa", 3.0e7), ("physics_mjx", "soa", 5.0e7))])
+    per_batch, _ = bench.ratios(df)
+    got = per_batch.set_index("batching")
+    assert np.isclose(got.loc["soa", "closed/physics"], 0.6) and np.isclose(got.loc["vmap", "closed/physics"], 0.6)
+    assert np.isclose(got.loc["soa", "us_per_step closed"], 4096 / 3.0e7 * 1e6)
+
+
+def test_an_unknown_batching_is_one_line(tmp_path, capsys):
+    from mjx_quadarm import cli
+
+    assert cli.main(["bench", "--batching", "vmap,simd", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "batching" in err[0] and "simd" in err[0], err

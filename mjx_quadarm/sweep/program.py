@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_quadarm.control import estimation
 from mjx_quadarm.control.laws import LAWS, gains_by_law, law_of, mode_index
-from mjx_quadarm.core import interrupt
+from mjx_quadarm.core import interrupt, soa
 from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.numerics import float_dtype, precise
 from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
@@ -155,12 +155,36 @@ def with_design_gains(gains, ki_pos: float, alpha2_guard: float):
     return gains
 
 
+BATCHINGS = {"vmap": jax.vmap, "soa": soa.vmap}
+
+
+#: Plants whose closed loop was measured faster in element form on a GPU (results/bench/NOTES.md);
+#: "auto" batches the others with ``jax.vmap`` until they are measured.
+SOA_PLANTS = frozenset({"model"})
+
+
+def resolve_batching(batching: str, platform: str, plant: str) -> str:
+    """``[sweep] batching`` for a plant on a device platform: "auto" is the element form
+    (``core.soa``) on a GPU for the plants measured faster that way (``SOA_PLANTS``: 31 kernels a
+    step instead of 279), ``jax.vmap`` otherwise; on the CPU XLA runs the element form 2-3x slower
+    and compiles it 5x longer (docs/performance.md)."""
+    if batching == "auto":
+        return "soa" if platform != "cpu" and str(plant) in SOA_PLANTS else "vmap"
+    return batching
+
+
 class Program:
     """The compiled-once sweep program of one plant and Monte-Carlo model (see the module docstring)."""
 
     def __init__(self, plant, noise_on: bool, gust_on: bool, segment_steps: int = SEGMENT_STEPS, unroll: int = 1,
-                 design_on: bool = False):
+                 design_on: bool = False, batching: str = "vmap"):
         self.plant, self.segment_steps, self.unroll = plant, int(segment_steps), int(unroll)
+        # how the one-vehicle program is batched: ``jax.vmap`` or ``core.soa.vmap`` (the same rows,
+        # in element form: a few fused kernels a step on a GPU; see docs/performance.md)
+        if batching not in BATCHINGS:
+            raise ValueError(f"batching: {batching!r} is not one of {', '.join(BATCHINGS)}")
+        self.batching = batching
+        self.vmap = BATCHINGS[batching]
         # design axes as row data (``RowInputs.design``); without them Table 3's arm is a constant of
         # the program, as it was before the axes existed (the same rows to the bit)
         self.design_on = bool(design_on)
@@ -196,8 +220,8 @@ class Program:
 
     def __call__(self, mc: MonteCarlo, inp: RowInputs, carry: Carry, k0) -> Output:
         """Advance the batch ``inp`` from ``carry`` at step ``k0`` by one segment (``k0 == 0``: from the start)."""
-        carry = jax.lax.cond(k0 == 0, lambda: jax.vmap(self._init_one, in_axes=(None, 0))(mc, inp), lambda: carry)
-        return jax.vmap(self._segment_one, in_axes=(None, 0, 0, None))(mc, inp, carry, k0)
+        carry = jax.lax.cond(k0 == 0, lambda: self.vmap(self._init_one, in_axes=(None, 0))(mc, inp), lambda: carry)
+        return self.vmap(self._segment_one, in_axes=(None, 0, 0, None))(mc, inp, carry, k0)
 
     def carry_shape(self, mc, inp_shape) -> Carry:
         return jax.eval_shape(jax.vmap(self._init_one, in_axes=(None, 0)), mc, inp_shape)
@@ -270,7 +294,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
     structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
                  spec.contacts, spec.noise_on,
-                 spec.gust_on, spec.design_on,
+                 spec.gust_on, spec.design_on, resolve_batching(spec.batching, devices[0].platform, spec.plant.value),
                  LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"
     mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
@@ -283,7 +307,8 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
         hit = _COMPILED.get(key)
         if hit is None:
             new = True
-            prog = Program(plant, spec.noise_on, spec.gust_on, design_on=spec.design_on)
+            prog = Program(plant, spec.noise_on, spec.gust_on, design_on=spec.design_on,
+                           batching=resolve_batching(spec.batching, devices[0].platform, spec.plant.value))
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
             # empty leaves of MJX data (shape (batch, 0)) cannot be split: XLA keeps them replicated

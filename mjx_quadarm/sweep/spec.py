@@ -111,6 +111,9 @@ class SweepSpec:
     user_model: object = field(default=None, compare=False)  # plant.user_mjcf.UserModel, loaded and checked
     # [variants]: named option sets, one sub-sweep each (``variants_of``); empty for a plain spec
     variants: tuple[tuple[str, PlantOptions], ...] = ()
+    # [sweep] batching: how the one-vehicle program is batched (``sweep.program.BATCHINGS``): "auto"
+    # (element form on a GPU, ``jax.vmap`` on the CPU), "vmap" or "soa"; rows agree to float rounding
+    batching: str = "auto"
 
     @property
     def has_tuned(self) -> bool:
@@ -150,6 +153,7 @@ class SweepSpec:
             **({"mjcf": {"sha256": self.mjcf_sha256, "map": self.user_model.vehicle_map._asdict(),
                          "contacts": self.contacts}} if self.mjcf_path else {}),
             **({"variants": {n: o.as_dict() for n, o in self.variants}} if self.variants else {}),
+            **({"batching": self.batching} if self.batching != "auto" else {}),
             **({"tune": self.tune.normalized()} if self.tune else {}),
             **({"gains": {k: np.asarray(v, float).tolist() for k, v in self.tuned_gains._asdict().items()}}
                if self.gains_path and self.tuned_gains is not None else {}),
@@ -317,7 +321,10 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     if not isinstance(sw, dict):
         raise SpecError("sweep: must be a table [sweep]")
     F.check_keys(sw, "sweep", {"name", "plant", "seeds", "base_seed", "chunk_size", "memory_budget_mb",
-                        "solver_iterations", "ls_iterations", "gains", "sysid"})
+                        "solver_iterations", "ls_iterations", "gains", "sysid", "batching"})
+    batching = sw.get("batching", "auto")
+    if batching not in ("auto", "vmap", "soa"):
+        raise SpecError(f"sweep.batching: must be one of auto, vmap, soa; got {batching!r}")
     try:
         plant = PlantKind(sw.get("plant", "tendon"))
     except ValueError:
@@ -389,7 +396,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
                      tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
                      design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,
                      plant_options=options, variants=variants, mjcf_path=mjcf_path, mjcf_sha256=mjcf_sha256,
-                     contacts=contacts, user_model=user_model)
+                     contacts=contacts, user_model=user_model, batching=batching)
     if spec.has_tuned and tune is None and gains_path is None:
         e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "

@@ -1,0 +1,147 @@
+"""``core.soa.vmap``: jax.vmap's meaning in element form (SPEC 9: the GPU runs it in a few kernels).
+
+Fast: every rule of the interpreter against ``jax.vmap`` on a function that uses them all, and the
+fallbacks it takes named. Slow: a sweep on plant = "model" with
+every scenario, law and swing mode and the estimator, batched both ways, rows equal within
+``row_tolerance`` (the CPU batches with ``jax.vmap`` by default; this is the GPU's path on the CPU).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_quadarm.core import soa
+
+TABLE = np.linspace(0.0, 3.0, 2048).astype(np.float32)  # larger than soa.MAX_ELEMENTS: stays an array
+
+
+def everything(x, i, c, tab):
+    """Scatter, dot, switch on batch data, gather at a computed index, scan with consts and outputs,
+    reductions, a while loop, stack/split/concatenate, pad and integer arithmetic."""
+    y = x.at[:, 3].set(1.0).at[0, 0].add(2.0)
+    z = jnp.einsum("ij,j->i", y, x[0]) + (y @ y.T)[1]
+    w = jax.lax.switch(i, [lambda a: a * 2, lambda a: jnp.sin(a), lambda a: a[::-1]], z)
+    k = jnp.clip((jnp.abs(x[0, 0]) * 100).astype(jnp.int32) + i * 300, 0, tab.shape[0] - 1)
+
+    def body(carry, t):
+        a, b = carry
+        return (a * 0.9 + jnp.cos(a) * t * c, b + a.sum()), jnp.stack([a.max(), b])
+
+    (a, b), ys = jax.lax.scan(body, (w, jnp.float32(0.0)), jnp.arange(5.0))
+    n = jax.lax.while_loop(lambda s: s[0] < 3 + i, lambda s: (s[0] + 1, s[1] * 1.5), (0, x[1, 1]))[1]
+    halves = jnp.split(x.reshape(-1), 2)
+    return (jnp.linalg.norm(w) + x[2, 3] + tab[k], a, b, ys, jnp.concatenate([halves[1], a, jnp.pad(x[1], (1, 2))]),
+            n, jnp.argmax(x[3]) + i, jnp.where(x > 0, x, 0.0).sum(axis=0))
+
+
+def _args(B=7):
+    x = jax.random.normal(jax.random.PRNGKey(0), (B, 4, 4))
+    return x, jnp.arange(B) % 3, 0.3, TABLE
+
+
+def _max_rel(a, b):
+    return max(float(jnp.max(jnp.abs(u.astype(float) - v.astype(float)) / (1.0 + jnp.abs(u.astype(float)))))
+               for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def test_every_rule_matches_vmap():
+    args = _args()
+    want = jax.jit(jax.vmap(everything, in_axes=(0, 0, None, None)))(*args)
+    fn = soa.vmap(everything, in_axes=(0, 0, None, None))
+    got = jax.jit(fn)(*args)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+    for u, v in zip(jax.tree_util.tree_leaves(want), jax.tree_util.tree_leaves(got)):
+        assert u.shape == v.shape and u.dtype == v.dtype
+    assert _max_rel(want, got) < 1e-5
+    # what has no element form goes through jax.vmap, and only that: the table gather at a computed
+    # index, the while loop and the argmax
+    assert set(fn.last_fallbacks) == {"dynamic_slice", "while", "argmax"}, fn.last_fallbacks
+
+
+def test_a_changed_constant_is_seen():
+    """The comparison can fail: one constant moved by 1e-3 breaks it."""
+    args = _args()
+    want = jax.jit(jax.vmap(everything, in_axes=(0, 0, None, None)))(*args)
+    moved = jax.jit(soa.vmap(everything, in_axes=(0, 0, None, None)))(args[0], args[1], args[2] * 1.001, args[3])
+    assert _max_rel(want, moved) > 1e-5
+
+
+def test_element_form_has_no_small_array_ops():
+    """What the GPU fuses: the batched step of an einsum-heavy function lowers to elementwise
+    operations on (B,) arrays, no dot or reduce over a vehicle's small arrays."""
+    f = lambda m, v: jnp.einsum("bij,bj->i", m, jnp.stack([v, 2 * v])).sum()  # noqa: E731
+    m, v = jnp.ones((16, 2, 3, 3)), jnp.ones((16, 3))
+    hlo = jax.jit(soa.vmap(f)).lower(m, v).as_text()
+    assert "dot_general" not in hlo and "stablehlo.reduce" not in hlo
+    assert "dot_general" in jax.jit(jax.vmap(f)).lower(m, v).as_text()
+
+
+def test_bad_in_axes_are_one_line_errors():
+    with pytest.raises(ValueError, match="in_axes"):
+        soa.vmap(lambda a: a, in_axes=(1,))(jnp.ones((3, 2)))
+    with pytest.raises(ValueError, match="leading size"):
+        soa.vmap(lambda a, b: a + b)(jnp.ones(3), jnp.ones(4))
+
+
+@pytest.mark.slow
+@pytest.mark.numbers
+def test_sweep_rows_in_element_form_equal_vmap(tmp_path):
+    """Every scenario, law and swing mode and the estimator on plant = "model" with Monte-Carlo
+    vehicles and sensor noise, batched both ways: rows within ``row_tolerance``; one metric moved
+    by 1e-3 in one row fails the comparison."""
+    import row_tolerance
+
+    from mjx_quadarm.sweep import engine, spec as S, store
+
+    def text(batching):
+        return f'''
+[sweep]
+name = "soa"
+plant = "model"
+seeds = 2
+chunk_size = 64
+batching = "{batching}"
+[montecarlo]
+sigma_mass = 0.05
+[montecarlo.noise]
+position_m = 0.002
+swing_rad = 0.005
+[[experiment]]
+name = "all_laws"
+scenario = "figure8"
+controllers = ["pd", "mcg/none", "mcg/uav", "mcg/arm", "mcg/coop", "mcg/wls"]
+points = [[0.24, 1.15, 1.5]]
+horizon_s = 6.5
+[[experiment]]
+name = "scenarios"
+scenario = "step"
+controllers = ["pd", "mcg/coop"]
+horizon_s = 6.5
+[[experiment]]
+name = "square"
+scenario = "square"
+controllers = ["mcg/coop"]
+estimator = "rls"
+horizon_s = 6.5
+[[experiment]]
+name = "brake"
+scenario = "accel_brake"
+controllers = ["mcg/uav"]
+points = [[0.24, 1.15, 3.0]]
+horizon_s = 9.5
+'''
+
+    rows = {}
+    for batching in ("vmap", "soa"):
+        path = tmp_path / f"{batching}.toml"
+        path.write_text(text(batching))
+        engine.sweep(S.load(path), tmp_path / batching, progress=False)
+        rows[batching] = store.load_rows(tmp_path / batching)
+    bad = row_tolerance.mismatches(rows["vmap"], rows["soa"], ["row"], row_tolerance.NOT_RESULTS | {"config_hash"})
+    assert not bad, "\n".join(bad[:20])
+    moved = rows["vmap"].copy()
+    moved.loc[moved.index[0], "rms_error_m"] *= 1.001
+    assert row_tolerance.mismatches(moved, rows["soa"], ["row"], row_tolerance.NOT_RESULTS | {"config_hash"})
