@@ -159,3 +159,18 @@ horizon_s = 9.5
     moved = rows["vmap"].copy()
     moved.loc[moved.index[0], "rms_error_m"] *= 1.001
     assert row_tolerance.mismatches(moved, rows["soa"], ["row"], skip | set(ARM_COLUMNS))
+
+
+def test_the_spec_names_a_bad_batching():
+    from mjx_quadarm.core.errors import SpecError
+    from mjx_quadarm.sweep import spec as S
+    from mjx_quadarm.sweep.program import resolve_batching
+
+    base = '[sweep]\nname = "b"\nplant = "model"\n{}\n[[experiment]]\nname = "e"\nscenario = "step"\ncontrollers = ["pd"]\n'
+    with pytest.raises(SpecError, match="sweep.batching"):
+        S.parse(base.format('batching = "simd"'), "b")
+    assert S.parse(base.format(""), "b").batching == "auto"
+    assert "batching" not in S.parse(base.format(""), "b").normalized()  # auto keeps the config hash
+    assert S.parse(base.format('batching = "soa"'), "b").normalized()["batching"] == "soa"
+    assert resolve_batching("auto", "cpu", "model") == "vmap" and resolve_batching("auto", "gpu", "model") == "soa"
+    assert resolve_batching("auto", "gpu", "tendon") == "vmap" and resolve_batching("soa", "cpu", "tendon") == "soa"
