@@ -271,9 +271,11 @@ def _cmd_bench(args) -> int:
     cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
     proxy_batches = _ints(args.proxy_batches, "proxy-batches") if args.proxy_batches else None
     batchings = tuple(b.strip() for b in args.batching.split(",") if b.strip()) if args.batching else None
+    from mjx_quadarm.sweep.program import BATCHINGS
+
     for b in batchings or ():
-        if b not in ("vmap", "soa"):
-            raise UsageError(f"batching: unknown batching {b!r}; choose from vmap, soa")
+        if b not in BATCHINGS:
+            raise UsageError(f"batching: unknown batching {b!r}; choose from {', '.join(BATCHINGS)}")
     for name in ("steps", "cpu_steps", "repeats", "workers", "gradient_steps"):
         v = getattr(args, name)
         if v is not None and v < 1:

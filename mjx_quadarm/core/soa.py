@@ -58,8 +58,9 @@ _MOVES = {
     "slice": (0,), "rev": (0,), "concatenate": None, "pad": (0, 1), "gather": (0,), "dynamic_slice": (0,),
     "dynamic_update_slice": (0, 1), "scatter": (0, 2), "stack": None, "split": (0,),
 }
-_REDUCE = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
-           "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}
+#: Reductions and the binary operation that folds them.
+_REDUCE = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p, "reduce_prod": lax.mul_p,
+           "reduce_and": lax.and_p, "reduce_or": lax.or_p}
 _CALLS = ("jit", "pjit", "closed_call", "core_call", "custom_jvp_call", "custom_vjp_call", "custom_vjp_call_jaxpr",
           "remat", "checkpoint", "custom_lin")
 
@@ -166,14 +167,16 @@ class _Interp:
             for idx in np.ndindex(*shape):
                 out[idx] = arr[idx]
             return Exploded(out)
-        x = v.x
-        lead = () if isinstance(v, Dense) else (slice(None),)
-        if isinstance(v, Batched) and shape == ():
-            out[()] = x
-            return Exploded(out)
-        flat = x.reshape(lead and (self.B, -1) or (-1,))
-        for n, idx in enumerate(np.ndindex(*shape)):
-            out[idx] = flat[(*lead, n)] if lead else flat[n]
+        if isinstance(v, Dense):  # unbatched: its elements are () arrays
+            flat = v.x.reshape(-1)
+            for n, idx in enumerate(np.ndindex(*shape)):
+                out[idx] = flat[n]
+        elif shape == ():
+            out[()] = v.x
+        else:  # batched: its elements are (B,) columns
+            flat = v.x.reshape(self.B, -1)
+            for n, idx in enumerate(np.ndindex(*shape)):
+                out[idx] = flat[:, n]
         return Exploded(out)
 
     def batched(self, v, aval) -> Batched:
@@ -304,7 +307,7 @@ class _Interp:
                 return out
         if name == "dot_general" and _explodable(avals_out[0]) and all(_explodable(a) for a in avals_in):
             return [self.dot(params, ins, avals_in, avals_out[0])]
-        if name in _REDUCE and _explodable(avals_in[0]):
+        if name in _REDUCE and _explodable(avals_in[0]) and all(avals_in[0].shape[a] for a in params["axes"]):
             return [self.reduce(name, params, ins[0], avals_in[0], avals_out[0])]
         if name == "scatter-add" and _explodable(avals_out[0]):
             out = self.scatter_add(eqn, ins, avals_in, avals_out[0])
@@ -455,8 +458,7 @@ class _Interp:
         e = self.explode(v, aval_in).e
         keep = [d for d in range(e.ndim) if d not in axes]
         e = np.transpose(e, (*keep, *axes)).reshape(int(np.prod([e.shape[d] for d in keep])), -1)
-        prim = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p, "reduce_prod": lax.mul_p,
-                "reduce_and": lax.and_p, "reduce_or": lax.or_p}[name]
+        prim = _REDUCE[name]
         p = {"out_dtype": None} if name == "reduce_prod" else {}
         out = np.empty(e.shape[0], object)
         for i in range(e.shape[0]):
