@@ -291,10 +291,11 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
     nd = len(devices)
+    batching = resolve_batching(spec.batching, devices[0].platform, spec.plant.value)
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
     structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
                  spec.contacts, spec.noise_on,
-                 spec.gust_on, spec.design_on, resolve_batching(spec.batching, devices[0].platform, spec.plant.value),
+                 spec.gust_on, spec.design_on, batching,
                  LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"
     mc = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype,
@@ -307,8 +308,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
         hit = _COMPILED.get(key)
         if hit is None:
             new = True
-            prog = Program(plant, spec.noise_on, spec.gust_on, design_on=spec.design_on,
-                           batching=resolve_batching(spec.batching, devices[0].platform, spec.plant.value))
+            prog = Program(plant, spec.noise_on, spec.gust_on, design_on=spec.design_on, batching=batching)
             args = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((batch,) + x.shape[1:], x.dtype,
                                                                          sharding=sharding), sample)
             # empty leaves of MJX data (shape (batch, 0)) cannot be split: XLA keeps them replicated

@@ -112,7 +112,8 @@ class SweepSpec:
     # [variants]: named option sets, one sub-sweep each (``variants_of``); empty for a plain spec
     variants: tuple[tuple[str, PlantOptions], ...] = ()
     # [sweep] batching: how the one-vehicle program is batched (``sweep.program.BATCHINGS``): "auto"
-    # (element form on a GPU, ``jax.vmap`` on the CPU), "vmap" or "soa"; rows agree to float rounding
+    # (``sweep.program.resolve_batching``: the element form on a GPU for plant "model", ``jax.vmap``
+    # otherwise), "vmap" or "soa"; rows agree to float rounding (docs/performance.md)
     batching: str = "auto"
 
     @property
