@@ -61,6 +61,31 @@ def test_every_rule_matches_vmap():
     assert set(fn.last_fallbacks) == {"dynamic_slice", "while", "argmax"}, fn.last_fallbacks
 
 
+def _rollout_loss(gain, x0, target):
+    """A checkpointed scan with a custom-JVP function inside, differentiated: the tuner's form
+    (``tune.windows.Windows.reverse``: ``value_and_grad`` of a window, batched over windows)."""
+
+    def step(x, t):
+        u = -gain[0] * x[:2] - gain[1] * jax.nn.relu(x[2:]) + 0.1 * jnp.sin(t)
+        x = x + 0.01 * jnp.concatenate([x[2:], u])
+        return x, jnp.sum((x[:2] - target) ** 2)
+
+    x, costs = jax.lax.scan(jax.checkpoint(step), x0, jnp.arange(30.0))
+    return jnp.mean(costs) + 1e-3 * x @ x, costs[-1]
+
+
+def test_a_gradient_through_a_checkpointed_scan_matches_vmap():
+    gain = jnp.asarray([1.5, 0.7])
+    x0 = jax.random.normal(jax.random.PRNGKey(1), (5, 4))
+    target = jnp.asarray([0.2, -0.1])
+    vg = jax.value_and_grad(_rollout_loss, has_aux=True)
+    want = jax.jit(jax.vmap(vg, in_axes=(None, 0, None)))(gain, x0, target)
+    fn = soa.vmap(vg, in_axes=(None, 0, None))
+    got = jax.jit(fn)(gain, x0, target)
+    assert _max_rel(want, got) < 1e-5
+    assert fn.last_fallbacks == {}
+
+
 def test_a_changed_constant_is_seen():
     """The comparison can fail: one constant moved by 1e-3 breaks it."""
     args = _args()

@@ -62,7 +62,7 @@ _MOVES = {
 _REDUCE = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p, "reduce_prod": lax.mul_p,
            "reduce_and": lax.and_p, "reduce_or": lax.or_p}
 _CALLS = ("jit", "pjit", "closed_call", "core_call", "custom_jvp_call", "custom_vjp_call", "custom_vjp_call_jaxpr",
-          "remat", "checkpoint", "custom_lin")
+          "remat", "remat2", "checkpoint", "custom_lin")
 
 
 #: Constant folding on NumPy for the operations whose float results are exact (IEEE rounding, as
@@ -281,24 +281,24 @@ class _Interp:
         name = prim.name
         avals_in = [v.aval for v in eqn.invars]
         avals_out = [v.aval for v in eqn.outvars]
-        if all(isinstance(v, Dense) for v in ins):
-            vals = [v.x for v in ins]
-            if all(_is_const(x) for x in vals) and name not in ("scan", "while") and not eqn.effects:
-                try:
-                    with jax.ensure_compile_time_eval():
-                        out = prim.bind(*vals, **params)
-                    out = out if prim.multiple_results else [out]
-                    return [Dense(np.asarray(o)) for o in out]
-                except Exception:  # noqa: BLE001  not evaluable eagerly (keys, effects): trace it
-                    pass
-            out = prim.bind(*vals, **params)
-            return [Dense(o) for o in (out if prim.multiple_results else [out])]
-        if name in _CALLS:
+        if name in _CALLS:  # inlined, whatever its inputs (a call's own bind needs its functions)
             sub = params.get("jaxpr", params.get("call_jaxpr", params.get("fun_jaxpr")))
             if sub is not None:
                 if isinstance(sub, jcore.ClosedJaxpr):
                     return self.run(sub.jaxpr, [Dense(_np_or(c)) for c in sub.consts], ins)
                 return self.run(sub, [], ins)
+        if all(isinstance(v, Dense) for v in ins):
+            vals = [v.x for v in ins]
+            if all(_is_const(x) for x in vals) and name not in ("scan", "while") and not eqn.effects:
+                try:
+                    with jax.ensure_compile_time_eval():
+                        out = _bind(eqn, vals)
+                    out = out if prim.multiple_results else [out]
+                    return [Dense(np.asarray(o)) for o in out]
+                except Exception:  # noqa: BLE001  not evaluable eagerly (keys, effects): trace it
+                    pass
+            out = _bind(eqn, vals)
+            return [Dense(o) for o in (out if prim.multiple_results else [out])]
         if name in _ELEMENTWISE and all(_explodable(a) for a in avals_out) and not prim.multiple_results:
             return [self.elementwise(prim, params, ins, avals_in, avals_out[0])]
         if name in _MOVES and all(_explodable(a) for a in avals_out):
@@ -325,7 +325,7 @@ class _Interp:
         self.fallbacks[prim.name] = self.fallbacks.get(prim.name, 0) + 1
         axes = [None if isinstance(v, Dense) else 0 for v in ins]
         vals = [v.x if isinstance(v, Dense) else self.batched(v, a).x for v, a in zip(ins, avals_in)]
-        out = jax.vmap(lambda *xs: prim.bind(*xs, **params), in_axes=axes)(*vals)
+        out = jax.vmap(lambda *xs: _bind(eqn, xs), in_axes=axes)(*vals)
         out = out if prim.multiple_results else [out]
         return [self.settle(Batched(o), a) for o, a in zip(out, avals_out)]
 
@@ -585,6 +585,13 @@ class _Interp:
         for y, kind, a in zip(y_flat, y_kinds, y_avals):
             result.append(Dense(y) if kind == "D" else self.settle(Batched(jnp.moveaxis(y, 0, 1)), a))
         return result
+
+
+def _bind(eqn, vals):
+    """``eqn``'s primitive applied to ``vals`` (call primitives with their functions, as ``eval_jaxpr``)."""
+    params = eqn.primitive.get_bind_params(eqn.params)
+    subfuns, params = params if isinstance(params, tuple) else ((), params)  # older JAX: (functions, params)
+    return eqn.primitive.bind(*subfuns, *vals, **params)
 
 
 def _pack(elems):
