@@ -19,18 +19,18 @@ _EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
 _DEVICES_FLAG = "xla_force_host_platform_device_count"
 
 
-def usable_cores() -> int:
+def usable_cores(cgroup: str = "/sys/fs/cgroup") -> int:
     """The CPU cores this process may run on: its affinity mask, capped by a cgroup CPU quota
-    (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us / cpu.cfs_period_us``; a fractional quota rounds down, at least 1)."""
+    (v2 ``cpu.max``, v1 ``cpu/cpu.cfs_quota_us / cpu/cpu.cfs_period_us`` under ``cgroup``; a
+    fractional quota rounds down, at least 1)."""
     n = len(_os.sched_getaffinity(0)) if hasattr(_os, "sched_getaffinity") else (_os.cpu_count() or 1)
-    for path, read in (("/sys/fs/cgroup/cpu.max", lambda t: t.split()[:2]),
-                       ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", None)):
+    for path, read in ((f"{cgroup}/cpu.max", lambda t: t.split()[:2]), (f"{cgroup}/cpu/cpu.cfs_quota_us", None)):
         try:
             if read is not None:
                 quota, period = read(open(path).read())
             else:
                 quota = open(path).read().strip()
-                period = open("/sys/fs/cgroup/cpu/cpu.cfs_period_us").read().strip()
+                period = open(f"{cgroup}/cpu/cpu.cfs_period_us").read().strip()
         except (OSError, ValueError):
             continue
         if quota not in ("max", "-1") and int(period) > 0:

@@ -27,7 +27,9 @@ import numpy as np
 
 from mjx_quadarm.core.callable_module import make_callable
 
-GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
+#: On a GPU: the latency floor of one vehicle, then the batch sizes of real work (a tuning fleet,
+#: the paper sweep) up to where the card is full.
+GPU_BATCHES = (1, 1024, 4096, 16384, 131072)
 CPU_BATCHES = (16, 64, 128)  # mcg batches of 256 deadlock XLA's CPU runtime here
 
 

@@ -151,12 +151,36 @@ def test_a_killed_process_stops_the_other_with_one_line_and_a_rerun_resumes(tmp_
     assert not list((out / "rows").glob("*.tmp")) and not list(out.glob("_*.tmp"))
 
 
+def _expected_cores() -> int:
+    """What this machine allows, read here on its own: the affinity mask, and the cgroup v2 quota
+    where there is one (a container limited to fewer cores than it sees)."""
+    n = len(os.sched_getaffinity(0))
+    try:
+        quota, period = open("/sys/fs/cgroup/cpu.max").read().split()[:2]
+    except (OSError, ValueError):
+        return n
+    return n if quota == "max" else min(n, max(1, int(quota) // int(period)))
+
+
+@pytest.mark.parametrize("files,want", [
+    ({"cpu.max": "150000 100000\n"}, 1), ({"cpu.max": "max 100000\n"}, None), ({"cpu.max": "50000 100000"}, 1),
+    ({"cpu/cpu.cfs_quota_us": "200000", "cpu/cpu.cfs_period_us": "100000"}, 2),
+    ({"cpu/cpu.cfs_quota_us": "-1", "cpu/cpu.cfs_period_us": "100000"}, None), ({}, None)])
+def test_a_cpu_quota_caps_the_usable_cores(tmp_path, files, want):
+    """cgroup v2 and v1 quotas, fractional ones rounded down (at least 1); none: the affinity mask."""
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    n = len(os.sched_getaffinity(0))
+    assert mjx_quadarm.usable_cores(str(tmp_path)) == (n if want is None else min(n, want))
+
+
 def test_every_usable_core_is_a_cpu_device_by_default(tmp_path):
     """No device count in XLA_FLAGS: one CPU device per usable core; a count the user sets wins."""
     code = "import mjx_quadarm, jax; print(len(jax.local_devices()))"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert int(n) == mjx_quadarm.usable_cores() == len(os.sched_getaffinity(0))
+    assert int(n) == mjx_quadarm.usable_cores() == _expected_cores()
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
     n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert int(n) == 3

@@ -106,11 +106,58 @@ def test_hover_thrusts_hold_the_vehicle_level(x64):
     assert np.abs(np.asarray(q[0:2])).max() < 1e-6 and abs(float(q[2])) < 0.05, q
 
 
+def _with_contacts(tmp_path) -> Path:
+    """The test vehicle as a published model would come: no contact settings of its own (MuJoCo's
+    defaults: every geom collides), a mesh leg beside the cylinder rotor discs, and an explicit
+    cylinder-mesh <pair>: MJX has no collision function for that pair."""
+    xml = XML.read_text().replace('<flag contact="disable"/>', "").replace('<geom contype="0" conaffinity="0"/>', "")
+    xml = xml.replace("<worldbody>", '<asset><mesh name="leg" vertex="0 0 0 0.02 0 0 0 0.02 0 0 0 0.02"/></asset>\n'
+                      '  <contact><pair geom1="disc_fl" geom2="leg_mesh"/></contact>\n  <worldbody>', 1)
+    xml = xml.replace('<geom type="cylinder"', '<geom name="disc_fl" type="cylinder"', 1)
+    xml = xml.replace('<geom type="box" size="0.1 0.1 0.005" rgba=".4 .4 .4 1"/>',
+                      '<geom type="box" size="0.1 0.1 0.005" rgba=".4 .4 .4 1"/>\n'
+                      '        <geom name="leg_mesh" type="mesh" mesh="leg" pos="0.12 0.12 0"/>', 1)
+    assert "leg_mesh" in xml and "disc_fl" in xml and "contype" not in xml
+    (tmp_path / "user_vehicle.xml").write_text(xml)
+    shutil.copy(TOML, tmp_path / "user_vehicle.toml")
+    return tmp_path / "user_vehicle.toml"
+
+
+def test_a_file_with_cylinders_meshes_and_no_contact_settings_flies_with_contacts_off(tmp_path):
+    """MJX refuses the file's cylinder-mesh pair even with MuJoCo's contact flag off; the plant flies
+    its own copy with no colliding geom and no <pair>, and leaves the caller's model as it was."""
+    from mujoco import mjx
+
+    from mjx_quadarm.plant.user_plant import UserPlant
+
+    toml = _with_contacts(tmp_path)
+    user = U.load(toml.with_suffix(".xml"), U.parse_map(MAP))
+    m = user.mj_model
+    with pytest.raises(NotImplementedError, match="collisions not implemented"):
+        mjx.put_model(m)  # what the plant would meet without its own copy
+    contype, npair = m.geom_contype.copy(), m.npair
+    plant = UserPlant(user=user)
+    assert plant.mj_model.npair == 0 and not plant.mj_model.geom_contype.any()
+    assert not plant.mj_model.geom_conaffinity.any() and plant.mj_model is not m
+    assert m.npair == npair == 1 and np.array_equal(m.geom_contype, contype) and contype.any()
+    assert m.opt.disableflags == 0  # the caller's model is unchanged
+    with pytest.raises(ValueError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl' \(cylinder\) with "
+                                         r"geom 'leg_mesh' \(mesh\)"):
+        UserPlant(user=user, contacts=True)
+    text = toml.read_text().replace('mjcf = "user_vehicle.xml"', 'mjcf = "user_vehicle.xml"\ncontacts = true')
+    with pytest.raises(SpecError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl'") as e:
+        parse(text, str(toml))
+    assert "\n" not in str(e.value)
+    load(toml)  # contacts off (the default): the spec loads
+
+
 @pytest.mark.slow  # one sweep program of the user plant (RK4 on 18 dofs): about 2 min on 2 cores
 def test_the_test_vehicle_flies_a_sweep(tmp_path):
+    """The test vehicle without contact settings, with a mesh and a cylinder-mesh <pair> MJX cannot
+    collide (``_with_contacts``): contacts off, it flies as the file with contacts disabled would."""
     from mjx_quadarm.sweep import engine
 
-    res = engine.sweep(load(TOML), tmp_path / "out", progress=False)
+    res = engine.sweep(load(_with_contacts(tmp_path)), tmp_path / "out", progress=False)
     rows = res.rows
     assert len(rows) == 2 and set(rows["plant"]) == {"mjcf"}
     assert (rows["status"] == "ok").all(), rows[["controller", "mode", "status"]]

@@ -16,10 +16,15 @@ A spec names the file (``[plant] mjcf = "vehicle.xml"``) and maps its parts (``[
 
 ``load(path, vehicle_map)`` compiles the file with MuJoCo and returns a ``UserModel``; every
 problem is a ``ValueError`` of one line naming the map entry (``plant.map.rotors[2]: ...``).
+``plant_model(user, contacts)`` is the plant's own copy of it: with contacts off, no geom can
+collide and the file's ``<pair>``s are dropped (MJX refuses a pair it has no collision function for,
+a cylinder against a mesh say, even with MuJoCo's contact flag off); with contacts on, such a
+pair is one line naming both geoms (``unsupported_pair``).
 """
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import NamedTuple
 
@@ -60,6 +65,7 @@ class UserModel(NamedTuple):
     thrust_gear: np.ndarray  # (4,) [N per control unit]
     yaw_gear: np.ndarray  # (4,) [N m per control unit], signed
     arm_gear: np.ndarray  # (2,) [N m per control unit]
+    path: str = ""  # the file it was compiled from
 
 
 def parse_map(table, where: str = "plant.map") -> VehicleMap:
@@ -188,4 +194,56 @@ def load(path: str | Path, vehicle_map: VehicleMap, where: str = "plant") -> Use
         arm.append(a)
     return UserModel(m, vm, base, payload, np.asarray(joints), m.jnt_qposadr[joints], attach, hook,
                      np.asarray(rotors), np.asarray(arm), m.actuator_gear[rotors, 2].copy(), yaw.copy(),
-                     m.actuator_gear[arm, 0].copy())
+                     m.actuator_gear[arm, 0].copy(), str(path))
+
+
+def plant_model(user: UserModel, contacts: bool, where: str = "plant"):
+    """The plant's own copy of ``user.mj_model`` (the caller's is left as it is): with contacts off,
+    MuJoCo's contact flag off, every geom's ``contype`` and ``conaffinity`` 0 and the file's
+    ``<pair>``s dropped (recompiled from ``user.path`` without them: a compiled model cannot lose
+    them); with contacts on, a ``ValueError`` naming the first pair MJX cannot collide."""
+    m = user.mj_model
+    if not contacts and m.npair:
+        if not user.path:
+            raise ValueError(f"{where}.mjcf: the model has <pair> elements and no file to drop them from")
+        spec = mujoco.MjSpec.from_file(user.path)
+        for pair in list(spec.pairs):
+            spec.delete(pair)
+        m = spec.compile()
+    else:
+        m = copy.deepcopy(m)
+    if not contacts:
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        m.geom_contype[:] = 0
+        m.geom_conaffinity[:] = 0
+    else:
+        check_contacts(m, where)
+    return m
+
+
+def check_contacts(m, where: str = "plant") -> None:
+    """A ``ValueError`` of one line naming the first pair of geoms MJX cannot collide, if any."""
+    bad = unsupported_pair(m)
+    if bad is not None:
+        raise ValueError(f"{where}.contacts: MJX cannot collide {bad[0]} with {bad[1]}; set [plant] contacts = "
+                         f"false, or contype=\"0\" conaffinity=\"0\" on one of them")
+
+
+def _geom_label(m, g: int) -> str:
+    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+    kind = mujoco.mjtGeom(m.geom_type[g]).name.removeprefix("mjGEOM_").lower()
+    body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g]) or f"body {m.geom_bodyid[g]}"
+    return f"geom {name!r} ({kind})" if name else f"the {kind} geom {g} of {body!r}"
+
+
+def unsupported_pair(m):
+    """The first pair of geoms that may collide in ``m`` (MJX's own enumeration: explicit ``<pair>``s,
+    then ``contype``/``conaffinity`` matches) with no MJX collision function, as two labels; or None.
+
+    MJX has no public API for this; its private ``collision_driver`` is what ``mjx.put_model`` runs."""
+    from mujoco.mjx._src import collision_driver  # noqa: PLC0415  (private: see the docstring)
+
+    for g1, g2, _ in collision_driver.geom_pairs(m):
+        if not collision_driver.has_collision_fn(m.geom_type[g1], m.geom_type[g2]):
+            return _geom_label(m, g1), _geom_label(m, g2)
+    return None

@@ -17,8 +17,10 @@ The model and its map are loaded and checked by ``user_mjcf.load``. What the pla
   ratios to Table 3's (platform bodies with ``m0``, joint 1's bodies with ``m1``, joint 2's with
   ``m2``; each body's inertia with its mass; the drawn inertia factors are not applied: the user's
   bodies have their own frames), gravity and the arm's torque limit.
-- Contacts are off unless the spec asks (``[plant] contacts = true``); the integrator, timestep
-  and solver are the file's (the timestep must be the loop's 1 ms).
+- Contacts are off unless the spec asks (``[plant] contacts = true``): the plant flies its own copy
+  of the file's model in which no geom collides (``user_mjcf.plant_model``), so any file MuJoCo
+  loads flies, meshes and cylinders included; the integrator, timestep and solver are the file's
+  (the timestep must be the loop's 1 ms) unless the spec sets them, on that copy.
 
 Start states: ``init(params, q, q_dot)`` puts the base where the 10-DOF state's centre of mass
 and attitude say, the arm at its angles, the payload (unturned) with its attachment point ``l_p``
@@ -39,7 +41,7 @@ from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant._mjx import mjx
 from mjx_quadarm.plant.mjcf import PlantKind
 from mjx_quadarm.plant.mjx_plant import MJXPlant, PlantState, local_device
-from mjx_quadarm.plant.user_mjcf import UserModel, under
+from mjx_quadarm.plant.user_mjcf import UserModel, plant_model, under
 
 _TABLE3 = nominal_vehicle()
 
@@ -67,11 +69,10 @@ class UserPlant(MJXPlant):
             raise ValueError("plant: options are the tendon plant's; the mjcf plant's choices are its file's")
         self.user = user
         self.body_uav = user.body_base  # the body gusts push
-        m = user.mj_model
-        if abs(float(m.opt.timestep) - 1e-3) > 1e-12:
-            raise ValueError(f"plant.mjcf: the file's timestep is {m.opt.timestep} s; the loop runs at 0.001 s")
-        if not contacts:
-            m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        if abs(float(user.mj_model.opt.timestep) - 1e-3) > 1e-12:
+            raise ValueError(f"plant.mjcf: the file's timestep is {user.mj_model.opt.timestep} s; the loop runs at "
+                             f"0.001 s")
+        m = plant_model(user, contacts)  # a copy: the caller's model is left as it is
         if integrator is not None:
             m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
         if solver_iterations is not None:

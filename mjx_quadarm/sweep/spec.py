@@ -440,6 +440,8 @@ def _user_plant(doc: dict, plant: PlantKind, source: str):
         raise SpecError(f"plant.contacts: must be true or false, got {contacts!r}")
     try:
         user = user_mjcf.load(path, user_mjcf.parse_map(t.get("map"), "plant.map"))
+        if contacts:
+            user_mjcf.check_contacts(user.mj_model)
     except ValueError as e:
         raise SpecError(str(e)) from None
     return str(path), hashlib.sha256(path.read_bytes()).hexdigest(), contacts, user
