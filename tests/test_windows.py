@@ -1,6 +1,8 @@
 """The tuner in parallel time: the guard, the optimizer loop, the front's comparisons, the spec (cheap);
 parallel windows equal the sequential truncated loss and gradient (slow: two CPU compiles)."""
 
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,6 +59,56 @@ def test_optimizer_reanchors_on_schedule_and_moves_on_after_a_skip():
     assert len(anchored) == 4
     assert float(best.k_coup) == pytest.approx(float(last.k_coup))  # the loss only falls: best is the last
     assert float(last.k_coup) == pytest.approx(0.8 ** 5)  # x <- x - 0.1 * 2x, five updates: the skipped step moved nothing
+
+
+def _quadratic_problem():
+    """A loss whose gradient depends on the anchors (the reals at the last re-anchoring), as the
+    windows' does, so a resume that lost its anchors, moments or step would not reproduce the run."""
+    def anchor(raw):
+        return jax.tree_util.tree_map(lambda x: 0.5 * x, raw)
+
+    def objective(raw, anchors):
+        x, a = raw.k_coup, anchors.k_coup
+        loss = (x - 0.3) ** 2 + 0.1 * (x - a) ** 2 + 1e-3 * jnp.sin(7.0 * x)
+        g = jax.tree_util.tree_map(jnp.zeros_like, raw)._replace(k_coup=jax.grad(
+            lambda y: (y - 0.3) ** 2 + 0.1 * (y - a) ** 2 + 1e-3 * jnp.sin(7.0 * y))(x))
+        return Estimate(loss, jnp.stack([loss, x, a, 0.0]), g, jnp.int32(0))
+
+    return objective, anchor, RAW._replace(k_coup=jnp.asarray(0.9, jnp.float32))
+
+
+@pytest.mark.parametrize("stop_after", [0, 3, 5, 8])
+def test_a_stopped_optimizer_resumes_to_the_uninterrupted_run_bit_for_bit(tmp_path, stop_after):
+    """Stopped from the log after step ``stop_after`` (what Ctrl-C or a kill leaves: the state saved
+    after that step), a second call with the same checkpoint ends where one uninterrupted call does:
+    the same reals and best reals to the bit and the same history; a checkpoint of another key is ignored."""
+    from mjx_quadarm.tune.resume import Checkpoint
+
+    objective, anchor, raw0 = _quadratic_problem()
+    opt = lambda: optax.chain(optax.clip_by_global_norm(1.0), optax.adam(0.08))  # noqa: E731
+    last, best, hist = optimize(objective, anchor, raw0, opt(), n_steps=8, reanchor_every=3)
+
+    class Stop(Exception):
+        pass
+
+    def stop(rec):
+        if rec["step"] == stop_after:
+            raise Stop
+
+    ck = Checkpoint(tmp_path / "w0.pkl", "hash:0")
+    with pytest.raises(Stop):
+        optimize(objective, anchor, raw0, opt(), n_steps=8, reanchor_every=3, log=stop, checkpoint=ck)
+    assert ck.load()["next"] == stop_after + 1
+    shutil.copy(tmp_path / "w0.pkl", tmp_path / "other.pkl")
+    assert optimize(objective, anchor, raw0, opt(), 8, 3, checkpoint=Checkpoint(tmp_path / "other.pkl", "other:0"))[2][0][
+        "step"] == 0  # another tuning's state is not taken
+    last2, best2, hist2 = optimize(objective, anchor, raw0, opt(), n_steps=8, reanchor_every=3, checkpoint=ck)
+    for a, b in zip(jax.tree_util.tree_leaves((last, best)), jax.tree_util.tree_leaves((last2, best2))):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    drop = ("wall_s", "anchor_s")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in hist] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in hist2]
+    assert float(hist[-1]["loss"]) < float(hist[0]["loss"])  # it does move
 
 
 def test_optimizer_stops_after_two_skips_in_a_row():

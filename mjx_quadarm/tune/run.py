@@ -27,6 +27,7 @@ front, fly pd, Table 4 at several ``k_coup`` and every weighting's gains on the 
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import replace
@@ -56,12 +57,14 @@ from mjx_quadarm.sweep.store import check_out_for
 from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
 from mjx_quadarm.tune.objective import from_gains, project, violations
+from mjx_quadarm.tune.resume import Checkpoint
 from mjx_quadarm.tune.windows import Fleet, Windows, make_fleet, n_reals
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 TUNING_DIR = "tuning"
+RESUME_DIR = "resume"  # under TUNING_DIR: each weighting's optimizer state after its last step (tune.resume)
 VALIDATION_SEEDS = 8  # training vehicles per training point that choose a front's weighting
 
 
@@ -227,8 +230,9 @@ def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
                           flush=True)
 
             opt = optax.chain(optax.clip_by_global_norm(ts.clip_norm), optax.adam(ts.learning_rate))
+            ck = Checkpoint(tdir / RESUME_DIR / f"w{i}.pkl", f"{h}:{i}")  # a stopped call goes on from here
             _, best, hist = optimize(lambda raw, a, w=w: estimate_fn(raw, w, obj.fleet, a),
-                                     lambda raw: anchor_fn(raw, obj.fleet), obj.raw0, opt, ts.steps, every, log)
+                                     lambda raw: anchor_fn(raw, obj.fleet), obj.raw0, opt, ts.steps, every, log, ck)
             hist = pd.DataFrame(hist).assign(weighting=i, swing_weight=wts[1], tune_hash=h)
             gains = _numpy(obj.windows.gains(best))
             if len(weightings) > 1:
@@ -252,6 +256,7 @@ def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
     info = _info(spec, h, hist, chosen, comps, t_compile, len(obj.fleet.scenario), n_reals(obj.raw0),
                  violations(front[chosen], _reference_vehicle()))
     _write(tdir, spec, hist, initial, front, chosen, validation, info)
+    shutil.rmtree(tdir / RESUME_DIR, ignore_errors=True)  # the tuning is complete (tune.json written)
     return TuneResult(front[chosen], initial, hist, info, False, front, validation)
 
 
