@@ -11,6 +11,7 @@ An effect whose interval excludes zero is marked ``*``.
 from __future__ import annotations
 
 import json
+import os
 import math
 from pathlib import Path
 
@@ -39,7 +40,7 @@ def write_index(out: str | Path, names) -> Path:
     """``OUT/variants.json``: the variants' names in the spec's order."""
     path = Path(out) / INDEX_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
+    tmp = path.with_suffix(f".json.{os.getpid()}.tmp")  # the processes of one study each write it
     tmp.write_text(json.dumps({"variants": list(names)}, indent=1) + "\n")
     tmp.replace(path)
     return path

@@ -1,6 +1,9 @@
 """The ``quadarm`` command line. Each subcommand calls a documented Python function.
 
-Bad input gives a one-line ``quadarm: error: ...`` naming the field, and exit status 2.
+Exit statuses (``core.errors``): 0 success; 2 bad input (one line ``quadarm: error: ...`` naming
+the field); 3 a run that could not go on although its input was fine (one line: the distributed
+runtime, another process of a sweep that failed or was lost); 75 ``--max-seconds`` spent (the
+finished work is kept; rerun to go on); 130 Ctrl-C; 1 an unexpected error (a bug: the traceback).
 """
 
 from __future__ import annotations
@@ -9,13 +12,16 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
-from mjx_quadarm.analysis.summary import format_table, summary
-from mjx_quadarm import supervisor
-from mjx_quadarm.core import interrupt
-from mjx_quadarm.core.outdir import check_writable
-from mjx_quadarm.plant.versions import MujocoPairError, check_mujoco_pair
+_STARTED = time.monotonic()  # --max-seconds counts from here, before the heavy imports
+from pathlib import Path  # noqa: E402
+
+from mjx_quadarm.analysis.summary import format_table, summary  # noqa: E402
+from mjx_quadarm import supervisor  # noqa: E402
+from mjx_quadarm.core import interrupt  # noqa: E402
+from mjx_quadarm.core.errors import EXIT_BUDGET, EXIT_SPEC, BudgetSpent, RunFailure, SpecError  # noqa: E402
+from mjx_quadarm.core.outdir import check_writable  # noqa: E402
+from mjx_quadarm.plant.versions import MujocoPairError, check_mujoco_pair  # noqa: E402
 
 
 class UsageError(Exception):
@@ -71,16 +77,42 @@ def _interrupted() -> int:
     return 130
 
 
+def _budget(args) -> None:
+    """``--max-seconds``: stop at the first safe point after it (``interrupt.set_deadline``)."""
+    if args.max_seconds is not None:
+        if not args.max_seconds > 0:
+            raise UsageError(f"max-seconds: must be a positive number of seconds, got {args.max_seconds}")
+        interrupt.set_deadline(args.max_seconds, since=_STARTED)
+
+
+def _budget_spent(args) -> int:
+    print(f"quadarm: stopped after --max-seconds {args.max_seconds:g}: the finished work is kept under {args.out}; "
+          f"rerun the same command to go on", file=sys.stderr, flush=True)
+    return EXIT_BUDGET
+
+
+def _join(args) -> None:
+    """Several processes: join the runtime (deadlines from the flags, the environment, the spec),
+    then watch the others (``sweep.hosts``: a failure anywhere ends every process with its line)."""
+    from mjx_quadarm.sweep import deadlines, hosts
+
+    try:
+        dl = deadlines.resolve(args.spec, {f: getattr(args, f) for f in deadlines.FIELDS})
+        hosts.init_distributed(args.coordinator, args.num_processes, args.process_id, args.cluster, dl)
+    except SpecError as e:
+        raise UsageError(str(e)) from None
+    hosts.watch(args.out)
+
+
 def _cmd_sweep(args) -> int:
     from mjx_quadarm import commands
-    from mjx_quadarm.core.errors import SpecError
     from mjx_quadarm.sweep import engine
     from mjx_quadarm.sweep.store import MANIFEST
 
-    try:  # several processes: process 0 owns the folder, the others wait for it (sweep.hosts)
-        engine.init_distributed(args.coordinator, args.num_processes, args.process_id, args.cluster)
-    except SpecError as e:
-        raise UsageError(str(e)) from None
+    if _multi_process(args):  # process 0 owns the folder, the others wait for it (sweep.hosts)
+        _join(args)
+        _check_out(args)  # here, once every process has joined: a bad folder on any one reaches all
+    _budget(args)
     engine.enable_compile_cache()
     interrupt.install(f"interrupted; finished chunks are kept under {args.out}; rerun the same command to resume")
     try:
@@ -89,6 +121,8 @@ def _cmd_sweep(args) -> int:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
         return _interrupted()
+    except BudgetSpent:
+        return _budget_spent(args)
     rows = res.rows
     if res.n_computed == 0:
         print(f"nothing to do: all {res.n_rows} rollouts are already under {args.out}")
@@ -119,9 +153,9 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_tune(args) -> int:
     from mjx_quadarm import commands
-    from mjx_quadarm.core.errors import SpecError
     from mjx_quadarm.sweep import engine
 
+    _budget(args)
     engine.enable_compile_cache()
     interrupt.install(f"interrupted; a finished tuning and finished chunks are kept under {args.out}; rerun the "
                       f"same command to resume")
@@ -132,6 +166,8 @@ def _cmd_tune(args) -> int:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
         return _interrupted()
+    except BudgetSpent:
+        return _budget_spent(args)
     info = result.info
     print((f"reused the tuning under {args.out}/tuning: " if result.reused else "tuned: ") +
           f"loss {info['loss_start']:.5g} -> {info['loss_best']:.5g} (weighting w{info.get('chosen', 0)}, step "
@@ -298,6 +334,12 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _max_seconds(p) -> None:
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="time budget [s]: stop after the optimizer step or chunk under way once it is spent, keeping "
+                        "the work (exit 75; rerun the same command to go on)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from mjx_quadarm import __version__
 
@@ -342,6 +384,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.add_argument("--cluster", action="store_true",
                    help="multi-host: take the processes from JAX's cluster detection (SLURM, Open MPI, Kubernetes)")
+    p.add_argument("--heartbeat-timeout", dest="heartbeat_timeout_s", default=None,
+                   help="multi-host: a process silent this long [s] counts as dead (default 20; sweep.deadlines)")
+    p.add_argument("--init-timeout", dest="init_timeout_s", default=None,
+                   help="multi-host: every process must join within this [s] (default 300)")
+    p.add_argument("--wait-timeout", dest="wait_timeout_s", default=None,
+                   help="multi-host: the longest a process waits for another at one step [s] (default 86400)")
+    _max_seconds(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("tune", help="tune the mcg gains by gradient descent through MJX rollouts, then evaluate "
@@ -350,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
     p.add_argument("--devices", type=int, default=None, help="evaluation sweep: use the first N local devices")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (a log line per step and chunk)")
+    _max_seconds(p)
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("sysid", help="identify the model's masses and inertias from excitation flights (eq. 38) and "
@@ -414,6 +464,15 @@ def _multi_process(args) -> bool:
     return hosts.requested(args.coordinator, args.num_processes, args.process_id, args.cluster)
 
 
+def _check_out(args) -> None:
+    """Every output folder, before any compute."""
+    if getattr(args, "out", None):
+        try:
+            check_writable(args.out)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -421,25 +480,56 @@ def main(argv: list[str] | None = None) -> int:
         check_mujoco_pair()
     except MujocoPairError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_SPEC
+    rc, message = 1, None
     try:
-        if getattr(args, "out", None):  # every output folder, before any compute
-            try:
-                check_writable(args.out)
-            except ValueError as e:
-                raise UsageError(str(e)) from None
         if args.func is _cmd_sweep and _multi_process(args):
             if not supervisor.is_worker():  # the runtime may abort a process: a supervisor says why
                 return supervisor.supervise(None if argv is None else list(argv), args.out)
-            supervisor.become_worker()
-        return args.func(args)
+            supervisor.become_worker()  # the folder is checked once every process has joined (_cmd_sweep)
+        else:
+            _check_out(args)
+        rc = args.func(args)
+        message = None if rc == 0 else {130: "interrupted (Ctrl-C)", EXIT_BUDGET: "stopped by --max-seconds"}.get(
+            rc, f"exit status {rc}")
+        return rc
     except UsageError as e:
+        rc, message = EXIT_SPEC, str(e)
         print(f"quadarm: error: {e}", file=sys.stderr)
-        return 2
+        return rc
+    except RunFailure as e:
+        from mjx_quadarm.sweep.hosts import PeerFailed
+
+        rc, message = e.exit_code, (None if isinstance(e, PeerFailed) else str(e))
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return rc
     except KeyboardInterrupt:  # a Ctrl-C outside the long subcommands
+        rc, message = 130, "interrupted (Ctrl-C)"
         return _interrupted()
+    except BaseException as e:
+        if supervisor.is_worker() and _joined():  # an unexpected error: its traceback, then tell the others
+            import traceback
+
+            traceback.print_exc()
+            _leave_processes(1, f"{type(e).__name__}: {e}".splitlines()[0][:500])
+        raise
     finally:
         interrupt.restore()
+        if rc != 0 and supervisor.is_worker() and _joined():
+            _leave_processes(rc, message)
+
+
+def _joined() -> bool:
+    from mjx_quadarm.sweep import hosts
+
+    return hosts.joined()
+
+
+def _leave_processes(rc: int, message: str | None) -> None:
+    """A joined worker that fails tells the others and leaves (``sweep.hosts.leave``: never returns)."""
+    from mjx_quadarm.sweep import hosts
+
+    hosts.leave(rc, message)
 
 
 def console_main() -> None:

@@ -20,6 +20,7 @@ from mjx_quadarm.analysis.sysid import write_sysid_report
 from mjx_quadarm.analysis.tables import build_tables, write_tables
 from mjx_quadarm.analysis.tuning import write_tuning_report
 from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine, hosts
 from mjx_quadarm.sweep.plan import plan_chunks
@@ -41,6 +42,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     computed after the rows (``out/sensitivity.parquet``, kept once written; ``tune.sensitivity``).
     ``devices``, ``process_index`` and ``process_count`` as in ``engine.sweep``.
     """
+    out = check_writable(out)  # a bad folder is one SpecError, before the spec is read or anything runs
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
     if spec.variants:
@@ -104,6 +106,7 @@ def tune(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, d
 
     Returns ``(TuneResult, SweepResult, held-out loss DataFrame, report path)``.
     """
+    out = check_writable(out)
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
     with lock(out) as out:
@@ -117,6 +120,7 @@ def sysid(spec, out: str | Path, progress=print):
 
     Returns ``(params, summary, per_dof, base)`` DataFrames.
     """
+    out = check_writable(out)
     if not isinstance(spec, SysidSpec):
         spec = load_spec(spec)
     params, summary, per_dof, base, meta = run_sysid(spec, out, progress)

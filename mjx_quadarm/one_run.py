@@ -22,6 +22,7 @@ from mjx_quadarm.loop.montecarlo import Perturbation
 from mjx_quadarm.loop.rollout import default_extras, make_rollout, n_steps_for
 from mjx_quadarm.model.kinematics import swing_angle
 from mjx_quadarm.model.limits import L_P_MAX
+from mjx_quadarm.model import limits
 from mjx_quadarm.model.params import nominal_params, scale_vehicle, thrust_bounds
 from mjx_quadarm.plant.mjcf import PlantKind
 from mjx_quadarm.plant.registry import make_plant
@@ -58,8 +59,8 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
     f_hi = float(thrust_bounds(p.vehicle, p.actuator)[1])
     if p.vehicle.m_total * p.vehicle.g >= f_hi:
         raise ValueError(f"mass: {mass} kg payload is too heavy to hover with at most {f_hi:.1f} N of thrust")
-    if speed is not None and (not np.isfinite(speed) or speed <= 0):
-        raise ValueError(f"speed: must be a positive number, got {speed} m/s")
+    if speed is not None:
+        limits.speed(speed, "speed")
     return scenario, controller, mode, plant
 
 
@@ -76,14 +77,16 @@ def resolve_gains(controller: str, mode: str | None, k_coup: float, gains_path: 
     takes its ``k_coup`` from the file.
     """
     law_of(controller)
+    if mode is not None and (not isinstance(mode, str) or not mode):
+        raise ValueError(f"mode: must be a swing mode name, got {mode!r}")
     if controller in VARIANTS:
         if gains_path is None:
             raise ValueError(f"gains: the {controller!r} controller needs a gains file (--gains, written by quadarm tune)")
         gains, file_mode = read_gains(gains_path)
-        return gains, mode or file_mode, float(gains.k_coup)
+        return gains, file_mode if mode is None else mode, float(gains.k_coup)
     if gains_path is not None:
         raise ValueError(f"gains: only the 'tuned' controller reads a gains file, not {controller!r}")
-    return None, mode or "none", k_coup
+    return None, "none" if mode is None else mode, k_coup
 
 
 def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float = 1.0, mass: float = 0.24,

@@ -20,6 +20,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -37,7 +38,7 @@ def supervise(argv: list[str] | None, out: str | Path) -> int:
     """Run the worker and wait for it (see the module docstring): the same command line as this
     process (``sys.orig_argv``) when ``argv`` is None or this process's own arguments, else
     ``quadarm ARGV``."""
-    log = Path(out) / "logs" / f"runtime-{socket.gethostname()}-{os.getpid()}.log"
+    log = _log_path(out)
     env = {**os.environ, WORKER_OF: str(os.getpid()), RUNTIME_LOG: str(log)}
     same = argv is None or list(argv) == sys.argv[1:]  # this process's own command line (a script, -m or -c)
     cmd = list(sys.orig_argv) if same else [sys.executable, "-m", "mjx_quadarm.cli", *argv]
@@ -53,6 +54,17 @@ def supervise(argv: list[str] | None, out: str | Path) -> int:
     print(f"quadarm: error: sweep: this process stopped (signal {-rc}: {_reason(log)}); finished chunks are kept "
           f"under {out}: rerun the same commands to resume (runtime log {log})", file=sys.stderr, flush=True)
     return EXIT_PEER_LOST
+
+
+def _log_path(out) -> Path:
+    """``OUT/logs/runtime-HOST-PID.log``, or the same name in the temporary folder where ``OUT``
+    cannot hold it (a bad ``--out`` is reported by the worker, once every process has joined)."""
+    name = f"runtime-{socket.gethostname()}-{os.getpid()}.log"
+    try:
+        (Path(out) / "logs").mkdir(parents=True, exist_ok=True)
+        return Path(out) / "logs" / name
+    except OSError:
+        return Path(tempfile.gettempdir()) / "quadarm-logs" / name
 
 
 def _reason(log: Path) -> str:

@@ -41,6 +41,21 @@ speed = [1.5]
 horizon_s = 4.05
 """
 
+# SPEC's sweep with tuned rows, tuned first ([tune]: 12 Adam steps of one weighting, re-anchored every 3)
+TUNE_SPEC = SPEC.replace('controllers = ["pd", "mcg/coop"]', 'controllers = ["pd", "tuned/coop"]') + """
+[tune]
+mode = "coop"
+steps = 12
+reanchor_every = 3
+start_s = 0.5
+horizon_s = 0.7
+window_s = 0.1
+seeds = 1
+[[tune.train]]
+scenario = "figure8"
+points = [[0.24, 1.15, 1.5]]
+"""
+
 # The child: the real CLI with the compiled program replaced (see the module docstring).
 _FAKE = r"""
 import os, sys, time
@@ -69,6 +84,25 @@ def slow_replace(src, dst):  # a window between the temporary and the rename, fo
         time.sleep(0.3)
     return real_replace(src, dst)
 
+def compile_objective(obj, gradient, precision=None):  # the tuner's objective: a quadratic bowl, a pause a call
+    import jax, jax.numpy as jnp, numpy as np
+    from mjx_quadarm.tune.windows import Estimate
+    pause = float(os.environ.get("QUADARM_FAKE_STEP_S", "0.15"))
+    tm = jax.tree_util.tree_map
+    target = tm(lambda x: np.asarray(x, np.float32) + np.float32(0.3), obj.raw0)
+    def anchor(raw, fleet):
+        time.sleep(pause)
+        return np.float32(0.01) * sum(np.sum(np.asarray(x)) for x in jax.tree_util.tree_leaves(raw))
+    def estimate(raw, w, fleet, anchors):
+        time.sleep(pause)
+        d = tm(lambda a, b: np.asarray(a, np.float32) - b, raw, target)
+        loss = np.float32(w[0]) * sum(np.sum(x * x) for x in jax.tree_util.tree_leaves(d)) + np.float32(anchors)
+        return Estimate(loss, np.zeros(4, np.float32), tm(lambda x: np.float32(2 * w[0]) * x, d), np.int32(0))
+    time.sleep(0.5)  # "compiling"
+    return anchor, estimate, 0.5
+
+from mjx_quadarm.tune import run as tuner
+tuner.compile_objective = compile_objective
 program.compile_program = compile_program
 program.plant_for = lambda spec: None
 engine._run_chunk = run_chunk
@@ -191,3 +225,113 @@ def test_sigint_while_compiling_exits_130_with_the_resume_message(tmp_path, seco
     assert p.returncode == 130, (p.returncode, err)
     assert "rerun the same command to resume" in err and "Traceback" not in err
     assert not list(out.glob("rows/chunk-*.parquet"))  # stopped before any chunk ran
+
+
+# ---------------------------------------------------------------------------------------------- tuning
+_TIMING = {"wall_s", "anchor_s"}
+_INFO_TIMING = {"compile_s", "seconds_per_step_median", "seconds_anchor_median", "seconds_total", "date"}
+
+
+def _tuning(out: Path):
+    """What a tuning leaves that must not depend on interruptions: gains, history, tune.json."""
+    hist = pd.read_parquet(out / "tuning" / "history.parquet")
+    info = {k: v for k, v in __import__("json").loads((out / "tuning" / "tune.json").read_text()).items()
+            if k not in _INFO_TIMING}
+    return (out / "tuning" / "gains.toml").read_text(), hist[[c for c in hist.columns if c not in _TIMING]], info
+
+
+def _next_step(out: Path) -> int:
+    """The next optimizer step of an interrupted tuning (0: none saved yet; the file is the tuner's)."""
+    import pickle
+
+    try:
+        with open(out / "tuning" / "resume" / "w0.pkl", "rb") as fh:
+            return int(pickle.load(fh)["state"]["next"])
+    except (OSError, EOFError, pickle.UnpicklingError):
+        return 13 if (out / "tuning" / "tune.json").exists() else 0
+
+
+def test_sigkill_while_tuning_then_resume_equals_a_clean_run(tmp_path, monkeypatch):
+    """``quadarm sweep`` of a spec with ``[tune]`` (13 evaluations of the stand-in objective, 0.3 s
+    each, then 6 chunks) SIGKILLed 5 times at seeded random moments (once starting up, twice in the
+    tuning, twice in the sweep: computing a step or chunk, or writing its file), then run
+    to the end: the same gains,
+    optimizer history, tune.json and rows as a run never interrupted, bit for bit. The tuning goes
+    on from its last saved step (``tune.resume``), the sweep from its last chunk."""
+    monkeypatch.setenv("QUADARM_FAKE_STEP_S", "0.3")
+    spec = tmp_path / "t.toml"
+    spec.write_text(TUNE_SPEC)
+    args = lambda out: ["sweep", str(spec), "--out", str(out), "--no-progress"]  # noqa: E731
+    ref = tmp_path / "ref"
+    t_step0, _, _ = _phases(_child(args(ref)), ref)  # the clean run, timed
+    out, rng, phases = tmp_path / "out", np.random.default_rng(46), []
+    for where in ("start-up", "tuning", "tuning", "sweep", "sweep"):
+        step, chunks = _next_step(out), _n_chunks(out / "rows")
+        p, t0 = _child(args(out)), time.perf_counter()
+        if where == "start-up":  # loading, building the objective, "compiling"
+            time.sleep(float(rng.uniform(0.2, 0.9)) * t_step0)
+        else:  # a random moment of a random later step or chunk: computing it, or writing its file
+            target = step + int(rng.integers(1, 4)) if where == "tuning" else chunks + 1
+            while p.poll() is None and (_next_step(out) if where == "tuning" else _n_chunks(out / "rows")) < target:
+                time.sleep(0.01)
+            time.sleep(float(rng.uniform(0.0, 0.5)))
+        assert p.poll() is None, f"the run ended before its kill ({where}): {p.communicate()[1][-2000:]}"
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=600)
+        phases.append((where, round(time.perf_counter() - t0, 1), _next_step(out), _n_chunks(out / "rows")))
+    print("killed (where, after s, next step of 13, chunks of 6): " + str(phases))
+    steps = [s for _, _, s, _ in phases]
+    assert 0 < steps[1] < steps[2] < 13 or steps[2] == 13, phases  # each tuning run went on from the last
+    p = _child(args(out))
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    want, got = _tuning(ref), _tuning(out)
+    assert got[0] == want[0]
+    pd.testing.assert_frame_equal(got[1], want[1])
+    assert got[2] == want[2]
+    pd.testing.assert_frame_equal(_results(_rows(out)), _results(_rows(ref)))
+    assert not (out / "tuning" / "resume").exists()  # the tuning's resume state goes once it is complete
+
+
+def _phases(p, out: Path):
+    """A clean run's seconds to its first tuning step and to its first chunk, and in all."""
+    t0, t_step0, t_chunk0 = time.perf_counter(), None, None
+    while p.poll() is None:
+        t = time.perf_counter() - t0
+        if t_step0 is None and (out / "tuning" / "resume" / "w0.pkl").exists():
+            t_step0 = t
+        if t_chunk0 is None and _n_chunks(out / "rows"):
+            t_chunk0 = t
+        time.sleep(0.02)
+    _, err = p.communicate()
+    assert p.returncode == 0 and t_step0 and t_chunk0, err
+    return t_step0, t_chunk0, time.perf_counter() - t0
+
+
+def test_a_time_budget_stops_after_a_step_and_the_rerun_goes_on(tmp_path, monkeypatch):
+    """``quadarm tune --max-seconds``: exit 75 with the resume line after a whole optimizer step,
+    its steps kept; the same command without the budget then ends with the gains, history and
+    report of an uninterrupted run."""
+    monkeypatch.setenv("QUADARM_FAKE_STEP_S", "0.4")
+    spec = tmp_path / "t.toml"
+    spec.write_text(TUNE_SPEC)
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    t_step0, t_chunk0, _ = _phases(_child(["tune", str(spec), "--out", str(ref), "--no-progress"]), ref)
+    budget = f"{t_step0 + 0.4 * (t_chunk0 - t_step0):.1f}"  # inside this machine's tuning (from the start)
+    p = _child(["tune", str(spec), "--out", str(out), "--no-progress", "--max-seconds", budget])
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 75, (p.returncode, err)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"quadarm: stopped after --max-seconds {float(budget):g}") and "rerun the same" in last
+    assert "Traceback" not in err
+    n = _next_step(out)
+    assert 0 < n < 13, n  # stopped inside the tuning, between two steps
+    assert not (out / "tuning" / "tune.json").exists()
+    p = _child(["tune", str(spec), "--out", str(out), "--no-progress"])
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    assert f"tune w0 step {n}:" in err and f"tune w0 step {n - 1}:" not in err  # went on, nothing redone
+    want, got = _tuning(ref), _tuning(out)
+    assert got[0] == want[0] and got[2] == want[2]
+    pd.testing.assert_frame_equal(got[1], want[1])
+    assert (out / "TUNING.md").exists()

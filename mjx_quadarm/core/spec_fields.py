@@ -17,6 +17,9 @@ MAX_SEED = 2**31 - 1  # seeds and base seeds are int32 leaves of the batch (no a
 
 
 def check_keys(table: dict, path: str, allowed: set[str]):
+    """``table`` is a table whose keys are all ``allowed``, else ``SpecError`` naming ``path``."""
+    if not isinstance(table, dict):
+        raise SpecError(f"{path}: must be a table [{path}], got {table!r}")
     for k in table:
         if k not in allowed:
             raise SpecError(f"{path}.{k}: unknown key (known: {', '.join(sorted(allowed))})")

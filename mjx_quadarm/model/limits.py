@@ -1,5 +1,5 @@
 """What the model is meant for, as checks of one spec field (``SpecError`` naming it): a payload
-light enough to hover, a cable no longer than ``L_P_MAX``, a positive speed, and ``(m_p, l_p,
+light enough to hover, a cable no longer than ``L_P_MAX``, a positive speed up to ``SPEED_MAX``, and ``(m_p, l_p,
 speed)`` points.
 """
 
@@ -11,6 +11,7 @@ from mjx_quadarm.model.params import nominal_params
 
 
 L_P_MAX = 5.0  # [m] longest cable a spec or run may ask for (the paper's grid: 0.5-2.0 m)
+SPEED_MAX = 20.0  # [m/s] fastest path or cruise a spec or run may ask for (the paper's: 0.5-3 m/s)
 
 
 def payload_mass(x, path):
@@ -38,6 +39,8 @@ def speed(x, path):
     v = number(x, path)
     if v <= 0:
         raise SpecError(f"{path}: speed must be positive, got {v} m/s")
+    if v > SPEED_MAX:
+        raise SpecError(f"{path}: speed {v:g} m/s is over the {SPEED_MAX:g} m/s the model is meant for")
     return v
 
 

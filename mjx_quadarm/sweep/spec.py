@@ -38,6 +38,7 @@ import numpy as np
 
 from mjx_quadarm.control.estimation import ACCELERATIONS
 from mjx_quadarm.control.gains_file import read_gains
+from mjx_quadarm.sweep import deadlines
 from mjx_quadarm.control.laws import SwingMode, VARIANTS, controller_names, law_of
 from mjx_quadarm.core import spec_fields as F
 from mjx_quadarm.core.errors import SpecError
@@ -312,7 +313,8 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{source}: malformed TOML: {e}") from None
     F.check_keys(doc, "spec", {"sweep", "montecarlo", "experiment", "tune", "estimator", "sensitivity", "plant",
-                               "variants"})
+                               "variants", "processes"})
+    deadlines.parse_table(doc.get("processes", {}))  # read by the CLI before the processes join (deadlines)
     est_doc = doc.get("estimator", {})
     if not isinstance(est_doc, dict):
         raise SpecError("estimator: must be a table [estimator]")
@@ -392,7 +394,10 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
     options, variants = _plant_options(doc, plant)
     mjcf_path, mjcf_sha256, contacts, user_model = _user_plant(doc, plant, source)
-    spec = SweepSpec(str(sw.get("name", Path(source).stem)), plant, base_seed,
+    name = sw.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise SpecError(f"sweep.name: must be a non-empty string, got {name!r}")
+    spec = SweepSpec(name, plant, base_seed,
                      chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
                      tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
                      design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,

@@ -141,6 +141,11 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
         if "points" not in tr:
             raise SpecError(f"{path}.points: missing")
         sets.append(TrainSet(scen, limits.points(tr["points"], f"{path}.points")))
+        for v in sorted({p[2] for p in sets[-1].points}):  # the training flies the scenario, not past its end
+            t1 = float(traj.window(scen, traj.make_params(scen, v))[1])
+            if horizon > t1 + 1e-9:
+                raise SpecError(f"tune.horizon_s: {horizon} s is past the end of {path}'s {scen.value} scenario "
+                                f"({t1:g} s at {v:g} m/s)")
     if g["gradient"] not in GRADIENTS:
         raise SpecError(f"tune.gradient: unknown {g['gradient']!r}; choose from {', '.join(GRADIENTS)}")
     every = F.integer(g["reanchor_every"], "tune.reanchor_every", 1)

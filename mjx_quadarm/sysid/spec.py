@@ -57,6 +57,9 @@ class SysidSpec(NamedTuple):
         return d
 
 
+MAX_DURATION_S = 600.0  # excitation flights: 600,000 samples a seed at most
+
+
 def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
     """Parse and validate a sysid spec; ``SpecError`` naming the first bad field."""
     try:
@@ -87,8 +90,9 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
     if not 0 < cutoff < 500:
         raise SpecError(f"sysid.cutoff_hz: must be in (0, 500) Hz (the Nyquist frequency at 1 kHz), got {cutoff}")
     sig_m, sig_i = (F.number(g[k], f"sysid.{k}") for k in ("prior_sigma_mass", "prior_sigma_inertia"))
-    if sig_m <= 0 or sig_i <= 0:
-        raise SpecError("sysid.prior_sigma_mass: prior tolerances must be positive")
+    for k, v in (("prior_sigma_mass", sig_m), ("prior_sigma_inertia", sig_i)):
+        if v <= 0:
+            raise SpecError(f"sysid.{k}: prior tolerances must be positive, got {v}")
     skip = F.nonneg(g["skip_s"], "sysid.skip_s")
     ex = g.get("excitation", {})
     if not isinstance(ex, dict):
@@ -97,13 +101,22 @@ def parse_spec(text: str, source: str = "<string>") -> SysidSpec:
     exc = Excitation(**{k: F.nonneg(ex.get(k, d), f"sysid.excitation.{k}") for k, d in Excitation()._asdict().items()})
     if exc.duration_s < 2.0 + skip + 1.0:
         raise SpecError(f"sysid.excitation.duration_s: {exc.duration_s} s is too short (at least {3 + skip:g} s)")
+    if exc.duration_s > MAX_DURATION_S:
+        raise SpecError(f"sysid.excitation.duration_s: {exc.duration_s:g} s is over {MAX_DURATION_S:g} s (eq. 38's "
+                        f"regression holds every 1-ms sample of every seed in memory)")
     mc = doc.get("montecarlo", {})
     F.check_keys(mc, "montecarlo", set(Perturbation._fields) | {"noise"})
     pert = Perturbation(**{k: F.nonneg(mc.get(k, d), f"montecarlo.{k}") for k, d in Perturbation()._asdict().items()})
+    for k, v in pert._asdict().items():
+        if v >= 1 / 3:
+            raise SpecError(f"montecarlo.{k}: must be below 1/3 (draws are truncated at 3 sigma), got {v}")
     nz = mc.get("noise", {})
     F.check_keys(nz, "montecarlo.noise", set(SensorNoise._fields))
     noise = SensorNoise(**{k: F.nonneg(nz.get(k, 0.0), f"montecarlo.noise.{k}") for k in SensorNoise._fields})
-    return SysidSpec(str(g.get("name", Path(source).stem)), g["plant"], F.seeds(g["seeds"], "sysid.seeds"),
+    name = g.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise SpecError(f"sysid.name: must be a non-empty string, got {name!r}")
+    return SysidSpec(name, g["plant"], F.seeds(g["seeds"], "sysid.seeds"),
                      F.integer(g["base_seed"], "sysid.base_seed"), m_p, l_p, frac, lam, cutoff, sig_m, sig_i, skip, exc,
                      pert, noise, g["integrator"], g["weighting"])
 

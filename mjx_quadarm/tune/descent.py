@@ -45,7 +45,7 @@ def optimize(objective: Callable, anchor: Callable | None, raw0, optimizer, n_st
         raw, state, best, anchors = jax.tree_util.tree_map(jnp.asarray, (saved["raw"], saved["state"], saved["best"],
                                                                           saved["anchors"]))
         best_loss, skipped_last, start = float(saved["best_loss"]), bool(saved["skipped_last"]), int(saved["next"])
-        history = [{k: v.item() for k, v in rec.items()} for rec in saved["history"]]
+        history = [dict(rec) for rec in saved["history"]]
         if bool(saved["stopped"]):
             return raw, best, history
     every = max(int(reanchor_every), 1)

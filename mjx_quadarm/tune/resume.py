@@ -28,7 +28,9 @@ class Checkpoint:
     def save(self, state: dict) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
-        payload = {"key": self.key, "state": jax.tree_util.tree_map(np.asarray, jax.device_get(state))}
+        arrays = {k: v for k, v in state.items() if k != "history"}  # the history: plain records, in their order
+        payload = {"key": self.key, "state": {**jax.tree_util.tree_map(np.asarray, jax.device_get(arrays)),
+                                              "history": [dict(rec) for rec in state.get("history", [])]}}
         with open(tmp, "wb") as fh:
             pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
             fh.flush()
