@@ -184,12 +184,15 @@ def test_process_1_killed_during_the_tuning_then_both_resume(tmp_path):
     t0 = time.time()
     while _next_step(out) < 3 and time.time() - t0 < 120:
         time.sleep(0.05)
+    at_kill, t_kill = _next_step(out), time.time()
     procs[1].send_signal(signal.SIGKILL)
     (_, err0, rc0), _ = _wait(procs)
+    stopped_s = time.time() - t_kill
     lines = _errors(err0)
     assert rc0 == 3 and len(lines) == 1 and "lost process 1" in lines[0], (rc0, err0[-3000:])
     step = _next_step(out)
     assert 3 <= step < 13, step
+    print(f"killed at step {at_kill}; process 0 stopped {stopped_s:.1f} s later with step {step} next")
     results = _wait(_start(spec, out, 2, QUADARM_FAKE_STEP_S="0.2"))
     for _, err, rc in results:
         assert rc == 0, err[-3000:]
