@@ -309,7 +309,7 @@ def cpu_baseline_rate(plant_name: str, controller: str, mode: str, batch: int, n
     workers = workers or os.cpu_count() or 1
     per = [batch // workers + (i < batch % workers) for i in range(workers)]
     per = [n for n in per if n > 0]
-    env = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    env = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false --xla_force_host_platform_device_count=1",
            "OMP_NUM_THREADS": "1"}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)

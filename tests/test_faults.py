@@ -69,7 +69,7 @@ def compile_program(plant, spec, sample, devices, batch, budget):
 
 def run_chunk(comp, rows, spec, prov, out, chunk):
     time.sleep(float(os.environ.get("QUADARM_FAKE_CHUNK_S", "0.2")))  # "simulating"
-    df = rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True)
+    df = rows.drop(columns=["window_start_s"]).reset_index(drop=True)
     df["rms_error_m"] = 0.01 * df["m_p"] + 1e-3 * df["seed"] + 1e-4 * df["row"]
     df["max_swing_deg"] = 10.0 * df["m_p"]
     df["status"] = "ok"

@@ -143,7 +143,7 @@ def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, c
     mc, true_v, draw = P.run_all(comp, mc, inputs)
     metrics_rows = P.finalize_rows(rows, mc, true_v, draw, spec)
     wall = time.perf_counter() - t0
-    df = pd.concat([rows.drop(columns=["group", "window_start_s"]).reset_index(drop=True),
+    df = pd.concat([rows.drop(columns=["window_start_s"]).reset_index(drop=True),
                     pd.DataFrame(metrics_rows)], axis=1)
     df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant.value)
     for k, v in prov.items():
@@ -157,12 +157,6 @@ def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, c
 
 def _progress(total: int, name: str, enabled: bool):
     return tqdm(total=total, desc=name, unit="rollout", disable=not enabled, file=sys.stderr, dynamic_ncols=True)
-
-
-def init_distributed(coordinator: str | None = None, num_processes: int | None = None,
-                     process_id: int | None = None, cluster: bool = False) -> bool:
-    """Join a multi-process sweep (``hosts.init_distributed``; kept here for the Python API)."""
-    return hosts.init_distributed(coordinator, num_processes, process_id, cluster)
 
 
 def enable_compile_cache() -> str | None:

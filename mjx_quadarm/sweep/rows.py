@@ -12,7 +12,7 @@ from mjx_quadarm.sweep.spec import SweepSpec, TUNED_K, rows_of
 
 
 def expand(spec: SweepSpec, dt: float = 1e-3):
-    """One row per rollout (a DataFrame), in spec order, with its structural group and horizon."""
+    """One row per rollout (a DataFrame), in spec order, with its evaluation window and horizon."""
     rows = []
     for e in spec.experiments:
         for c, m, mp, lp, v, d, ki, r, k, s in rows_of(e):
@@ -32,6 +32,4 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
                          "n_steps": n_steps_for(t1, dt)})
     df = pd.DataFrame(rows)
     df.insert(0, "row", range(len(df)))
-    df["group"] = df["scenario"] + ":" + df["controller"] + "/" + df["mode"] + df["estimator"].map(
-        lambda x: "" if x == "none" else f"+{x}")
     return df
