@@ -1,7 +1,9 @@
 """mjx_quadarm: batched MJX simulation of a quadrotor with a 2-DOF arm and a cable-suspended payload.
 
-Importing the package sets two XLA CPU flags in ``XLA_FLAGS`` (SPEC section 9), each unless the
-user's flags already name it; other flags the user sets are kept beside them:
+Importing the package changes nothing outside it. Where a run starts (the ``quadarm`` command,
+and the first use of a Python API function such as ``mq.sweep``), ``set_cpu_flags`` adds two XLA
+CPU flags to ``XLA_FLAGS`` (SPEC section 9), each unless the user's flags already name it; other
+flags the user sets are kept beside them:
 
 - ``--xla_cpu_multi_thread_eigen=false``: on small CPU machines XLA's CPU backend can hang on
   vmapped MJX batches without it, and runs faster with it;
@@ -9,8 +11,9 @@ user's flags already name it; other flags the user sets are kept beside them:
   (``os.sched_getaffinity`` and a cgroup CPU quota, ``usable_cores``): one CPU device per core,
   so a sweep shards its batch over every core of a workstation (``--devices N`` uses fewer).
 
-Both only concern XLA's CPU backend; on a GPU they change nothing. They take effect only if JAX
-has not started yet.
+Both only concern XLA's CPU backend; on a GPU they change nothing. A program whose JAX has
+already started its backends is left as it is (the flags could no longer act): set ``XLA_FLAGS``
+yourself before JAX starts, or call ``mjx_quadarm.set_cpu_flags()`` first.
 """
 
 import os as _os
@@ -39,7 +42,18 @@ def usable_cores(cgroup: str = "/sys/fs/cgroup") -> int:
     return max(1, n)
 
 
-def _set_xla_flags() -> None:
+def _backends_started() -> bool:
+    import sys
+
+    bridge = sys.modules.get("jax._src.xla_bridge")  # private; absent: JAX has not been imported
+    return bool(getattr(bridge, "_backends", None))
+
+
+def set_cpu_flags() -> bool:
+    """Add the CPU flags of the module docstring to ``XLA_FLAGS`` (each unless named there);
+    returns False, changing nothing, when JAX's backends have already started."""
+    if _backends_started():
+        return False
     flags = _os.environ.get("XLA_FLAGS", "")
     extra = []
     if "xla_cpu_multi_thread_eigen" not in flags:
@@ -48,9 +62,8 @@ def _set_xla_flags() -> None:
         extra.append(f"--{_DEVICES_FLAG}={usable_cores()}")
     if extra:
         _os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
+    return True
 
-
-_set_xla_flags()
 
 __version__ = "0.1.0"
 
@@ -70,13 +83,14 @@ _API = {
     "run": ("one_run", "run"),
     "validate": ("validation", "validate"),
 }
-__all__ = sorted(_API) + ["__version__"]
+__all__ = sorted(_API) + ["__version__", "set_cpu_flags", "usable_cores"]
 
 
 def __getattr__(name):
     if name in _API:
         from importlib import import_module
 
+        set_cpu_flags()  # a run starts here (the module docstring)
         module, attr = _API[name]
         value = import_module(f".{module}", __name__)
         value = value if attr is None else getattr(value, attr)

@@ -474,6 +474,9 @@ def _check_out(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import mjx_quadarm
+
+    mjx_quadarm.set_cpu_flags()  # where a run starts, before JAX does (SPEC section 9)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

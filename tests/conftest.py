@@ -1,5 +1,5 @@
 """Shared fixtures. The suite runs on one XLA CPU device unless ``XLA_FLAGS`` names a count: the
-package's default (one device per usable core, ``mjx_quadarm.usable_cores``) would shard every
+default of a run (one device per usable core, ``mjx_quadarm.set_cpu_flags``) would shard every
 sweep of the suite, whose stored rows, program counts and CI budget are for one device; the
 default itself and several devices are tested in child processes (tests/test_multihost.py,
 tests/test_sweep.py)."""
@@ -8,8 +8,11 @@ import os
 
 import pytest
 
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()  # before the package (which sets its default) and any backend start
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):  # before any backend start
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()
+import mjx_quadarm  # noqa: E402
+
+mjx_quadarm.set_cpu_flags()  # the rest of SPEC section 9's flags, as a run sets them (the import sets none)
 
 from mjx_quadarm.core.numerics import float64  # noqa: E402  (after the flag above)
 

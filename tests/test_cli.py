@@ -30,16 +30,24 @@ def test_validate_exits_nonzero_on_failure(monkeypatch, capsys):
 
 
 def test_xla_cpu_guard_is_added_beside_the_users_flags_unless_they_set_it():
-    code = "import os, mjx_quadarm; print(os.environ['XLA_FLAGS'])"
+    """Where a run starts (``set_cpu_flags``; the CLI and the API call it), never at import; not
+    once JAX's backends have started."""
+    code = "import os, mjx_quadarm; mjx_quadarm.set_cpu_flags(); print(os.environ['XLA_FLAGS'])"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    flags = lambda: subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,  # noqa: E731
+    run = lambda c: subprocess.run([sys.executable, "-c", c], env=env, capture_output=True, text=True,  # noqa: E731
                                    check=True).stdout.strip()
+    flags = lambda: run(code)  # noqa: E731
     n = mjx_quadarm.usable_cores()
     assert flags() == f"--xla_cpu_multi_thread_eigen=false --xla_force_host_platform_device_count={n}"
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"  # docs/sweeps.md's own example
     assert flags() == "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
     env["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=true"  # the user's explicit choice stays
     assert flags() == f"--xla_cpu_multi_thread_eigen=true --xla_force_host_platform_device_count={n}"
+    del env["XLA_FLAGS"]
+    assert run("import os, mjx_quadarm, mjx_quadarm.cli, mjx_quadarm.sweep.engine; "
+               "print(os.environ.get('XLA_FLAGS'))") == "None"  # importing changes nothing
+    assert run("import os, jax, mjx_quadarm; jax.devices(); print(mjx_quadarm.set_cpu_flags(), "
+               "os.environ.get('XLA_FLAGS'))") == "False None"  # a started JAX is left as it is
 
 
 @pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)

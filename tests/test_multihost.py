@@ -274,11 +274,15 @@ def test_a_cpu_quota_caps_the_usable_cores(tmp_path, files, want):
 
 
 def test_every_usable_core_is_a_cpu_device_by_default(tmp_path):
-    """No device count in XLA_FLAGS: one CPU device per usable core; a count the user sets wins."""
-    code = "import mjx_quadarm, jax; print(len(jax.local_devices()))"
+    """No device count in XLA_FLAGS: a run (the API's first use, here ``mq.sweep``) gets one CPU
+    device per usable core; a count the user sets wins; the import alone changes nothing."""
+    code = "import mjx_quadarm as mq, jax; mq.sweep; print(len(jax.local_devices()))"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert int(n) == mjx_quadarm.usable_cores() == _expected_cores()
+    bare = "import mjx_quadarm, jax; print(len(jax.local_devices()))"
+    n = subprocess.run([sys.executable, "-c", bare], env=env, capture_output=True, text=True, check=True).stdout
+    assert int(n) == 1  # JAX's own default: the import set nothing
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
     n = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert int(n) == 3

@@ -17,6 +17,9 @@ class _CallableModule(types.ModuleType):
     _target: str = ""
 
     def __call__(self, *args, **kwargs):
+        import mjx_quadarm
+
+        mjx_quadarm.set_cpu_flags()  # a run starts here (the package's docstring), however the module was reached
         module, attr = type(self)._target.rsplit(":", 1)
         return getattr(import_module(module), attr)(*args, **kwargs)
 
