@@ -80,8 +80,8 @@ _API = {
     "bench": ("bench", None),
     "tables": ("commands", "tables"),
     "load_rows": ("sweep.store", "load_rows"),
-    "run": ("one_run", "run"),
-    "validate": ("validation", "validate"),
+    "run": ("sweep.one_run", "run"),
+    "validate": ("checks.validation", "validate"),
 }
 __all__ = sorted(_API) + ["__version__", "set_cpu_flags", "usable_cores"]
 

@@ -17,7 +17,7 @@ _STARTED = time.monotonic()  # --max-seconds counts from here, before the heavy 
 from pathlib import Path  # noqa: E402
 
 from mjx_quadarm.analysis.summary import format_table, summary  # noqa: E402
-from mjx_quadarm import supervisor  # noqa: E402
+from mjx_quadarm.sweep import supervisor  # noqa: E402
 from mjx_quadarm.core import interrupt  # noqa: E402
 from mjx_quadarm.core.errors import EXIT_BUDGET, EXIT_SPEC, BudgetSpent, RunFailure, SpecError  # noqa: E402
 from mjx_quadarm.core.outdir import check_writable  # noqa: E402
@@ -37,7 +37,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_validate(args) -> int:
-    from mjx_quadarm.validation import format_table, validate
+    from mjx_quadarm.checks.validation import format_table, validate
 
     names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
     t0 = time.perf_counter()
@@ -52,7 +52,7 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from mjx_quadarm.one_run import run
+    from mjx_quadarm.sweep.one_run import run
 
     try:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
@@ -265,7 +265,7 @@ def _ints(text: str, field: str) -> tuple[int, ...]:
 
 
 def _cmd_scaling(args) -> int:
-    from mjx_quadarm import scaling
+    from mjx_quadarm.bench import scaling
     from mjx_quadarm.core.errors import SpecError
     from mjx_quadarm.sweep.spec import load
 
@@ -285,17 +285,17 @@ def _cmd_scaling(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from mjx_quadarm import bench
+    from mjx_quadarm.bench import throughput as bench
     from mjx_quadarm.sweep.engine import enable_compile_cache
     from mjx_quadarm.control.laws import check_mode, law_of
-    from mjx_quadarm.plant.mjcf import PlantKind
+    from mjx_quadarm.plant.registry import default_plants
 
     if args.scaling:
         return _cmd_scaling(args)
 
     plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
     for p in plants:
-        known = [k.value for k in PlantKind if k is not PlantKind.MJCF]  # a user's MJCF is benched by its sweep
+        known = default_plants()  # a user's MJCF is benched by its sweep
         if p not in known:
             raise UsageError(f"plants: unknown plant {p!r}; choose from {', '.join(known)}")
     try:

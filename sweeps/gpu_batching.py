@@ -8,7 +8,7 @@ Writes $OUT/gpu_soa.json, the optimized HLO at batch 4,096 (hlo_*.txt.gz) and th
 final q (q_*.npy) for comparing the two batchings."""
 import sys, time, json, os
 import numpy as np, jax, jax.numpy as jnp
-from mjx_quadarm import bench
+from mjx_quadarm.bench import throughput as bench
 from mjx_quadarm.core.numerics import precise
 from mjx_quadarm.sweep.program import Program, monte_carlo
 from mjx_quadarm.plant.registry import make_plant

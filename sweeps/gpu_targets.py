@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_quadarm import bench
+from mjx_quadarm.bench import throughput as bench
 from mjx_quadarm.core.numerics import precise
 
 what = sys.argv[1]

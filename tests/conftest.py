@@ -16,6 +16,14 @@ mjx_quadarm.set_cpu_flags()  # the rest of SPEC section 9's flags, as a run sets
 
 from mjx_quadarm.core.numerics import float64  # noqa: E402  (after the flag above)
 
+if os.environ.get("QUADARM_PYTEST_CACHE"):
+    # .ci/run: one compilation cache for the run's test processes (empty at its start); read here only,
+    # so the child processes that tests start keep the cache settings those tests give them
+    import jax  # noqa: E402
+
+    jax.config.update("jax_compilation_cache_dir", os.environ["QUADARM_PYTEST_CACHE"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
 
 @pytest.fixture
 def x64():

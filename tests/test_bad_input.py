@@ -89,7 +89,7 @@ def tripwires(monkeypatch):
     monkeypatch.setattr(engine, "_run_chunks", accepted)
     monkeypatch.setattr(tuner, "compile_objective", accepted)
     monkeypatch.setattr(commands, "run_sysid", accepted)
-    import mjx_quadarm.one_run as one_run
+    import mjx_quadarm.sweep.one_run as one_run
 
     monkeypatch.setattr(one_run, "make_rollout", accepted)
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pandas as pd
 
-from mjx_quadarm import bench
+from mjx_quadarm.bench import throughput as bench
 
 
 def test_ratios_leave_out_the_cpu_baselines_batch():

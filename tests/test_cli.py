@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import mjx_quadarm
-from mjx_quadarm import cli, validation
+from mjx_quadarm import cli
+from mjx_quadarm.checks import validation
 
 
 def test_validate_subset_passes(capsys):
@@ -72,7 +73,7 @@ def test_run_writes_row_timeseries_and_figure(tmp_path, capsys):
 
 
 def test_run_rows_record_k_coup_as_sweep_rows_do():
-    from mjx_quadarm.one_run import row_k_coup
+    from mjx_quadarm.sweep.one_run import row_k_coup
 
     assert row_k_coup("pd", "none", 1.0) == 0.0 and row_k_coup("mcg", "none", 0.7) == 0.0
     assert row_k_coup("mcg", "coop", 0.5) == 0.5 and row_k_coup("tuned", "coop", 0.93) == 0.93

@@ -9,7 +9,7 @@ from mjx_quadarm.control import laws as C
 from mjx_quadarm.loop import metrics
 from mjx_quadarm.loop import scenarios as T
 from mjx_quadarm.model.params import nominal_params
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.mjx_plant import BuiltinPlant
 from mjx_quadarm.loop.rollout import make_rollout
 
 TABLE8_PAIRS = [(m, l) for m in (0.10, 0.24, 0.50) for l in (0.50, 1.15, 2.00)]
@@ -20,7 +20,7 @@ CONTROLLERS = [("pd", "none"), ("mcg", "none"), ("mcg", "arm"), ("mcg", "uav"), 
 
 @pytest.fixture(scope="module")
 def tendon_plant():
-    return Plant("tendon")
+    return BuiltinPlant("tendon")
 
 
 def _assert_healthy(rows, results):
@@ -82,7 +82,7 @@ def test_gradient_of_metric_wrt_gains_is_finite():
 
     Mean squared error and swing over the recorded samples: smooth terms, as tuning will use."""
     p = nominal_params()
-    plant = Plant("rigid", p)
+    plant = BuiltinPlant("rigid", p)
     roll = make_rollout(plant, "mcg", "coop", "figure8", n_steps=1000, record_every=10)
     sp = T.ScenarioParams(speed=jnp.float32(1.5), accel=jnp.float32(3.0))
 

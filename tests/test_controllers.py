@@ -11,7 +11,7 @@ from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.loop import scenarios as T
 from mjx_quadarm.control.attitude import attitude_errors, desired_rotation
 from mjx_quadarm.model.params import nominal_params
-from mjx_quadarm.validation import random_states
+from mjx_quadarm.checks.validation import random_states
 
 
 def test_attitude_command_reproduces_thrust_direction_and_yaw(x64):

@@ -15,7 +15,7 @@ from mjx_quadarm.loop import scenarios as T
 from mjx_quadarm.loop.closed_loop import I_POS_MAX, Loop, Row, default_extras
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant._mjx import mjx
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.mjx_plant import BuiltinPlant
 from mjx_quadarm.sweep import program, spec
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.design import SensitivityPoint
@@ -41,7 +41,7 @@ def _vehicles(text):
     s = spec.parse(text)
     rows = expand(s)
     inp = program.row_inputs(rows)
-    prog = program.Program(Plant(s.plant), s.noise_on, s.gust_on, design_on=s.design_on)
+    prog = program.Program(BuiltinPlant(s.plant), s.noise_on, s.gust_on, design_on=s.design_on)
     mc = program.monte_carlo(s)
     one = lambda i: jax.tree_util.tree_map(lambda x: x[i], inp)  # noqa: E731
     return s, rows, prog, [prog.vehicle(mc, one(i)) for i in range(len(rows))]
@@ -128,7 +128,7 @@ def test_ki_zero_is_table4s_law_exactly_and_ki_acts_through_the_integral():
 
 def test_the_loops_integral_is_clamped():
     """Anti-windup: far from the reference the integral stops at ``I_POS_MAX`` per axis."""
-    plant = Plant("rigid")
+    plant = BuiltinPlant("rigid")
     pp = nominal_params()
     loop = Loop(plant, reference=lambda t: Reference(jnp.asarray([50.0, -50.0, 3.0]), jnp.zeros(3), jnp.zeros(3),
                                                      jnp.zeros(())))
@@ -158,7 +158,7 @@ def test_sensitivities_match_finite_differences():
     """Reverse mode through the loop equals central differences (2 % of the step), on a short span of
     the figure-8 on the rigid plant (semi-implicit Euler here: the same loop, quicker to compile)."""
     df = sensitivities(SensitivityPoint(start_s=1.0, horizon_s=2.0), progress=None,
-                       plant=Plant("rigid", integrator="Euler"))
+                       plant=BuiltinPlant("rigid", integrator="Euler"))
     assert set(df["parameter"]) == set(PARAMS) and len(df) == 10
     big = df[df["d_fd"].abs() > 1e-3 * df["metric_value"]]
     assert len(big) >= 6  # l2, m_p, l_p, k_coup move both measures

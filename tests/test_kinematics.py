@@ -4,7 +4,7 @@ import numpy as np
 
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import nominal_vehicle
-from mjx_quadarm.validation import random_states
+from mjx_quadarm.checks.validation import random_states
 
 
 def test_rotation_is_zyx_and_euler_roundtrip(x64):

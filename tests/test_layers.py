@@ -24,25 +24,25 @@ LAYERS = (
     ("plant",),  # mjcf, the MJX plant, actuators, measurement, the release check
     ("control",),  # laws, arm channel, shaping, attitude, estimation, gains files
     ("loop",),  # the closed loop, scenarios, Monte-Carlo, metrics, loss terms, rollouts
+    ("checks",),  # quadarm validate: the model against MuJoCo, the model plant against the rigid plant
     ("sysid",),  # identification and excitation flights
-    ("sweep",),  # spec, rows, plan, program, store, hosts, engine
+    ("sweep",),  # spec, rows, plan, program, store, hosts and their supervisor, engine, one row (quadarm run)
     ("tune",),  # objective, windows, descent, front, the [tune] run
     ("analysis",),  # tables, figures, reports from a sweep folder (compare: claims of two folders)
-    ("plant_agreement",),  # the model plant against the rigid MJX plant in closed loop
-    ("one_run", "validation", "bench", "scaling", "supervisor"),  # one row; model checks; benchmarks; multi-process supervisor
+    ("bench",),  # quadarm bench (throughput) and the multi-process rates (scaling)
     ("commands",),  # the subcommands as functions, chaining the layers
     ("cli",),  # the quadarm command
 )
 
 
 def _files() -> dict[str, Path]:
-    """Module name -> file, for the package and ``analysis/`` (installed as ``mjx_quadarm.analysis``)."""
+    """Module name -> file, for every module of the package."""
     out = {}
-    for base, prefix in ((ROOT / PACKAGE, PACKAGE), (ROOT / "analysis", f"{PACKAGE}.analysis")):
-        for f in sorted(base.rglob("*.py")):
-            parts = f.relative_to(base).with_suffix("").parts
-            parts = parts[:-1] if parts[-1] == "__init__" else parts
-            out[".".join((prefix, *parts))] = f
+    base = ROOT / PACKAGE
+    for f in sorted(base.rglob("*.py")):
+        parts = f.relative_to(base).with_suffix("").parts
+        parts = parts[:-1] if parts[-1] == "__init__" else parts
+        out[".".join((PACKAGE, *parts))] = f
     return out
 
 

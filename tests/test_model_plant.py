@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_quadarm import validation
+from mjx_quadarm.checks import validation
 from mjx_quadarm.model import dynamics as dyn
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import nominal_params
@@ -20,7 +20,7 @@ import row_tolerance
 def test_registered_beside_the_mjx_plants_with_their_interface():
     assert {"tendon", "rigid", "model"} <= set(PLANTS.names())
     plant = make_plant("model")
-    assert isinstance(plant, ModelPlant) and plant.kind.value == "model"
+    assert isinstance(plant, ModelPlant) and plant.name == "model"
     p = nominal_params(0.3, 0.9)
     q = jnp.asarray(np.r_[1.0, -2.0, 3.0, 0.1, -0.05, 0.3, 0.2, -0.1, 0.05, -0.02], jnp.float32)
     qd = jnp.linspace(-0.3, 0.3, 10, dtype=jnp.float32)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from mjx_quadarm.model import dynamics as dyn
-from mjx_quadarm import validation as V
+from mjx_quadarm.checks import validation as V
 from mjx_quadarm.plant.measurement import measure
 from mjx_quadarm.model.params import nominal_params
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.mjx_plant import BuiltinPlant
 
 pytestmark = pytest.mark.numbers  # .ci/run reruns these under --xla_cpu_max_isa=SSE4_2
 
@@ -44,7 +44,7 @@ def test_forward_dynamics_matches_mujoco_acceleration(x64):
     import mujoco
 
     p = nominal_params()
-    plant = Plant("rigid", p)
+    plant = BuiltinPlant("rigid", p)
     A_inv = jnp.linalg.inv(V.actuators.allocation_matrix(p.actuator))
     q_all, qd_all = V.random_states(5, seed=7)
     for q, qd in zip(jnp.asarray(q_all), jnp.asarray(qd_all)):
@@ -64,7 +64,7 @@ def test_forward_dynamics_matches_mujoco_acceleration(x64):
 @pytest.mark.parametrize("kind", ["rigid", "tendon"])
 def test_measurement_inverts_state_map(kind, x64):
     p = nominal_params()
-    plant = Plant(kind, p)
+    plant = BuiltinPlant(kind, p)
     q_all, qd_all = V.random_states(10, seed=8)
     for q, qd in zip(jnp.asarray(q_all), jnp.asarray(qd_all)):
         qpos, qvel = plant.q10_to_mj(p, q, qd)

@@ -9,11 +9,11 @@ import pytest
 
 from mjx_quadarm.loop import closed_loop as L
 from mjx_quadarm.loop import scenarios as traj
-from mjx_quadarm import validation as V
+from mjx_quadarm.checks import validation as V
 from mjx_quadarm.plant.measurement import payload_position
-from mjx_quadarm.plant.mjcf import PlantKind, build_mjcf, example_path
+from mjx_quadarm.plant.mjcf import MJCFKind, build_mjcf, example_path
 from mjx_quadarm.model.params import PlantParams, nominal_params
-from mjx_quadarm.plant.mjx_plant import TENDON_SOLVER, Plant
+from mjx_quadarm.plant.mjx_plant import TENDON_SOLVER, BuiltinPlant
 from mjx_quadarm.sweep.program import row_inputs
 
 
@@ -51,12 +51,12 @@ def test_batched_equals_looped():
 
 def test_example_models_are_current_and_compile():
     p = nominal_params()
-    for kind in (k for k in PlantKind if k.built_in):
+    for kind in MJCFKind:
         path = example_path(kind)
         assert path.read_text() == build_mjcf(kind, p.vehicle, p.actuator), f"regenerate {path}: python -m mjx_quadarm.mjcf"
         m = mujoco.MjModel.from_xml_path(str(path))
         assert m.nu == 6
-        assert m.ntendon == (1 if kind is PlantKind.TENDON else 0)
+        assert m.ntendon == (1 if kind is MJCFKind.TENDON else 0)
 
 
 @pytest.mark.slow  # two sweep programs of 24 rows, 10 s each: about 4 min on 2 cores
@@ -86,9 +86,9 @@ def test_tendon_solver_default_tracks_mujocos_default_solver():
         args = (jnp.asarray(inp.m_p), jnp.asarray(inp.l_p), jax.tree_util.tree_map(jnp.asarray, inp.row))
         return (np.asarray(x) for x in jax.jit(jax.vmap(one))(*args))
 
-    assert TENDON_SOLVER == (1, 4) and Plant("tendon").mj_model.opt.iterations == 1
-    pay_ref, _ = flown(Plant("tendon", solver_iterations=100, ls_iterations=50))
-    pay, length = flown(Plant("tendon"))
+    assert TENDON_SOLVER == (1, 4) and BuiltinPlant("tendon").mj_model.opt.iterations == 1
+    pay_ref, _ = flown(BuiltinPlant("tendon", solver_iterations=100, ls_iterations=50))
+    pay, length = flown(BuiltinPlant("tendon"))
     dev = np.linalg.norm(pay - pay_ref, axis=-1).max(axis=1)
     stretch = ((length - np.asarray(inp.l_p)[:, None]) / np.asarray(inp.l_p)[:, None]).max(axis=1)
     assert np.isfinite(pay).all() and dev.max() < 0.01, dev

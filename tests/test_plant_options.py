@@ -104,7 +104,7 @@ def test_bad_options_name_their_field(plant, variants, field):
 
 def test_options_are_the_tendon_plants():
     text = SPEC.format(plant='cable = "spring"', variants="").replace('name = "opts"', 'name = "opts"\nplant = "rigid"')
-    with pytest.raises(SpecError, match="^plant: options are the tendon plant's"):
+    with pytest.raises(SpecError, match="^plant.cable: the 'rigid' plant reads no \\[plant\\] settings$"):
         parse(text)
 
 
@@ -113,9 +113,9 @@ def test_variants_inherit_plant_and_default_specs_hash_as_before():
                                                                  'authors = "authors"'))
     (n0, s0), (n1, s1), (n2, s2) = variants_of(spec)
     assert (n0, n1, n2) == ("ours", "spring", "authors")
-    assert s0.plant_options == PlantOptions(air_density=1.2) and s0.name == "opts-ours"
-    assert s1.plant_options == PlantOptions(air_density=1.2, cable="spring")
-    assert s2.plant_options == AUTHORS and not s2.variants
+    assert s0.plant_config.options == PlantOptions(air_density=1.2) and s0.name == "opts-ours"
+    assert s1.plant_config.options == PlantOptions(air_density=1.2, cable="spring")
+    assert s2.plant_config.options == AUTHORS and not s2.variants
     plain = parse(SPEC.format(plant="", variants=""))
     assert "plant_options" not in plain.normalized() and "variants" not in plain.normalized()
 

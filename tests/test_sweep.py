@@ -162,7 +162,7 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     assert tuner.tune_hash(tp) == tuner.tune_hash(paper) and tp.experiments == front.experiments
     for name, kind in (("tune_tendon_cpu", "tendon"), ("tune_model", "model")):  # tune.toml on other training plants
         other = spec.load(ROOT / "sweeps" / f"{name}.toml")
-        assert other.tune.plant.value == kind and replace(other.tune, plant=tune.tune.plant).normalized() \
+        assert other.tune.plant == kind and replace(other.tune, plant=tune.tune.plant).normalized() \
             == tune.tune.normalized()
         assert (other.experiments, other.perturbation, other.base_seed, other.plant) == \
             (tune.experiments, tune.perturbation, tune.base_seed, tune.plant)
@@ -262,7 +262,7 @@ def test_other_spec_in_out_is_refused(tmp_path, capsys):
 @pytest.mark.slow  # compiles its own program: over a minute on 2 cores (CI's budget)
 def test_batched_rows_equal_single_runs_and_a_divergence_stays_in_its_row(tmp_path, monkeypatch):
     """Three pd rows in one chunk; the third has destabilizing attitude gains (a test hook)."""
-    from mjx_quadarm.one_run import run
+    from mjx_quadarm.sweep.one_run import run
 
     s = spec.parse(BASE.replace("m_p = [0.24]", "m_p = [0.24, 0.50]"))
     rows = expand(s)

@@ -89,7 +89,7 @@ def test_bad_gains_file_names_the_field(tmp_path, edit, field):
 # ---------------------------------------------------------------------------------------------- specs
 def test_tune_section_defaults_and_hash():
     s = spec.parse(SPEC + TUNE)
-    assert s.tune.plant.value == "model" and s.tune.n_windows == 2 and s.tune.base_seed == 1
+    assert s.tune.plant == "model" and s.tune.n_windows == 2 and s.tune.base_seed == 1
     assert s.tune.weights == (10.0, 1.0, 0.0, 100.0)
     rows = expand(s)
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all()  # known only once tuned

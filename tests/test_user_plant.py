@@ -128,7 +128,7 @@ def test_a_file_with_cylinders_meshes_and_no_contact_settings_flies_with_contact
     its own copy with no colliding geom and no <pair>, and leaves the caller's model as it was."""
     from mujoco import mjx
 
-    from mjx_quadarm.plant.user_plant import UserPlant
+    from mjx_quadarm.plant.user_plant import UserConfig, UserPlant
 
     toml = _with_contacts(tmp_path)
     user = U.load(toml.with_suffix(".xml"), U.parse_map(MAP))
@@ -136,14 +136,14 @@ def test_a_file_with_cylinders_meshes_and_no_contact_settings_flies_with_contact
     with pytest.raises(NotImplementedError, match="collisions not implemented"):
         mjx.put_model(m)  # what the plant would meet without its own copy
     contype, npair = m.geom_contype.copy(), m.npair
-    plant = UserPlant(user=user)
+    plant = UserPlant(UserConfig(user=user))
     assert plant.mj_model.npair == 0 and not plant.mj_model.geom_contype.any()
     assert not plant.mj_model.geom_conaffinity.any() and plant.mj_model is not m
     assert m.npair == npair == 1 and np.array_equal(m.geom_contype, contype) and contype.any()
     assert m.opt.disableflags == 0  # the caller's model is unchanged
     with pytest.raises(ValueError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl' \(cylinder\) with "
                                          r"geom 'leg_mesh' \(mesh\)"):
-        UserPlant(user=user, contacts=True)
+        UserPlant(UserConfig(user=user, contacts=True))
     text = toml.read_text().replace('mjcf = "user_vehicle.xml"', 'mjcf = "user_vehicle.xml"\ncontacts = true')
     with pytest.raises(SpecError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl'") as e:
         parse(text, str(toml))

@@ -28,7 +28,7 @@ regression records), so every caller flies exactly the loop the sweep evaluates.
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +41,7 @@ from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.model import dynamics as dyn
 from mjx_quadarm.model.params import PlantParams, VehicleParams
 from mjx_quadarm.plant.actuators import applied_input
-from mjx_quadarm.plant.mjx_plant import CompactState, Plant, PlantState
+from mjx_quadarm.plant.interface import Plant
 
 
 class Row(NamedTuple):
@@ -94,7 +94,7 @@ class Carry(NamedTuple):
     and the integral of the measured position error ``int (p_d - p) dt`` [m s] for the laws' integral
     action (``ki_pos``), clamped per axis to ``I_POS_MAX`` (anti-windup by clamping)."""
 
-    plant: CompactState
+    plant: Any  # the plant's compact state (Plant.compact)
     estimator: est.RLSState
     metrics: metrics.MetricsCarry
     p_err_int: jnp.ndarray
@@ -111,8 +111,8 @@ class View(NamedTuple):
     u: jnp.ndarray  # controller command (before any input offset)
     info: ControlInfo
     cable_length: jnp.ndarray
-    state: PlantState  # plant state at the step's start
-    new_state: PlantState  # after the step (frozen rows: its rotor and joint lags unchanged)
+    state: Any  # plant state at the step's start
+    new_state: Any  # after the step (frozen rows: its rotor and joint lags unchanged)
     mp_model: jnp.ndarray  # the payload mass in the controller's model [kg]
 
 

@@ -18,7 +18,7 @@ from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.closed_loop import (Extras, Loop, Row, Sample, attitude_feedforward as _feedforward, initial_q,
                                           n_steps_for, sample_observer)
 from mjx_quadarm.model.params import PlantParams, VehicleParams
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.interface import Plant
 
 __all__ = ["ESTIMATORS", "RolloutExtras", "Sample", "attitude_feedforward", "default_extras", "index_tree",
            "initial_q", "make_rollout", "n_steps_for", "run_batch", "stack_trees"]

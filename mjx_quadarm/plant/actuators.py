@@ -99,6 +99,13 @@ def rotor_thrusts(act: ActuatorParams, omega):
     return act.kf * omega**2
 
 
+def clamp_controls(act: ActuatorParams, thrusts, tau_joint):
+    """Rotor thrusts in ``[0, k_f w_max^2]`` [N] and arm torques in ``+-tau_joint_max`` [N m]: the
+    ranges every plant applies (``plant.interface``; the MJX plants' ``ctrlrange`` as well)."""
+    return (jnp.clip(thrusts, 0.0, act.kf * act.omega_max**2),
+            jnp.clip(tau_joint, -act.tau_joint_max, act.tau_joint_max))
+
+
 def applied_input(act: ActuatorParams, omega, tau_joint):
     """The input ``u`` actually acting (rotor speeds through the allocation, lagged joint torques) (6,)."""
     A = allocation_matrix(act).astype(omega.dtype)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import VehicleParams
-from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.plant.mjcf import MJCFKind
 from mjx_quadarm.plant.options import PlantOptions
 
 
@@ -41,19 +41,19 @@ def _hook(v: VehicleParams, p0, R0, alpha, options: PlantOptions | None = None):
     return p0 + R0 @ arm
 
 
-def _cable_vector(kind: PlantKind, v: VehicleParams, p0, R0, alpha, tail, options: PlantOptions | None = None):
+def _cable_vector(kind: MJCFKind, v: VehicleParams, p0, R0, alpha, tail, options: PlantOptions | None = None):
     """Hook minus payload position [m]; ``tail`` is the rod angles (rigid) or payload position (tendon)."""
     hook = _hook(v, p0, R0, alpha, options)
-    if kind is PlantKind.RIGID:
+    if kind is MJCFKind.RIGID:
         down = jnp.array([0.0, 0.0, -1.0], dtype=p0.dtype)
         R_rod = R0 @ kin.rot_z(alpha[0]) @ kin.rot_y(alpha[1]) @ kin.rot_y(tail[0]) @ kin.rot_x(tail[1])
         return -v.lp * (R_rod @ down)
     return hook - tail
 
 
-def _split(kind: PlantKind, qpos, qvel, options: PlantOptions | None = None):
+def _split(kind: MJCFKind, qpos, qvel, options: PlantOptions | None = None):
     quat = qpos[3:7] / jnp.linalg.norm(qpos[3:7])
-    if kind is PlantKind.RIGID:
+    if kind is MJCFKind.RIGID:
         tail, tail_dot = qpos[9:11], qvel[8:10]
     else:
         tail, tail_dot = qpos[9:12], qvel[8:11]
@@ -65,9 +65,9 @@ def _split(kind: PlantKind, qpos, qvel, options: PlantOptions | None = None):
     return qpos[0:3], quat, qpos[7:9], qvel[0:3], qvel[3:6], qvel[6:8], tail, tail_dot
 
 
-def measure(kind: PlantKind | str, v: VehicleParams, qpos, qvel, options: PlantOptions | None = None):
+def measure(kind: MJCFKind | str, v: VehicleParams, qpos, qvel, options: PlantOptions | None = None):
     """10-DOF ``(q, q_dot)`` from MuJoCo ``qpos, qvel`` of the given plant kind (and tendon options)."""
-    kind = PlantKind(kind)
+    kind = MJCFKind(kind)
     p0, quat, alpha, v0, w_b, alpha_dot, tail, tail_dot = _split(kind, qpos, qvel, options)
     R0 = kin.R_from_quat(quat)
     eta = kin.euler_from_R(R0)
@@ -82,17 +82,17 @@ def measure(kind: PlantKind | str, v: VehicleParams, qpos, qvel, options: PlantO
     return q, qd
 
 
-def cable_length(kind: PlantKind | str, v: VehicleParams, qpos, options: PlantOptions | None = None):
+def cable_length(kind: MJCFKind | str, v: VehicleParams, qpos, options: PlantOptions | None = None):
     """Hook-to-payload (attachment point) distance [m]; equals ``l_p`` on the rigid plant."""
-    kind = PlantKind(kind)
+    kind = MJCFKind(kind)
     p0, quat, alpha, *_rest = _split(kind, qpos, jnp.zeros(14, qpos.dtype), options)
     tail = _rest[-2]
     return jnp.linalg.norm(_cable_vector(kind, v, p0, kin.R_from_quat(quat), alpha, tail, options))
 
 
-def payload_position(kind: PlantKind | str, v: VehicleParams, qpos, options: PlantOptions | None = None):
+def payload_position(kind: MJCFKind | str, v: VehicleParams, qpos, options: PlantOptions | None = None):
     """World position of the payload point [m] (the cable's attachment point under the box option)."""
-    kind = PlantKind(kind)
+    kind = MJCFKind(kind)
     p0, quat, alpha, *_rest = _split(kind, qpos, jnp.zeros(14, qpos.dtype), options)
     tail = _rest[-2]
     R0 = kin.R_from_quat(quat)

@@ -37,19 +37,13 @@ ROTOR_XY = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 ROTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
-class PlantKind(str, Enum):
-    """Which plant a vehicle flies: the two MJX plants of SPEC section 3 (MJCF built here), the
-    10-DOF model itself (``model_plant``: no MJCF), or the user's own MJCF (``user_plant``)."""
+class MJCFKind(str, Enum):
+    """Which of the two MJX plants of SPEC section 3 an MJCF built here is for (the plants
+    themselves are named in ``plant.registry``; the model plant and the user's MJCF have no MJCF
+    built here)."""
 
     TENDON = "tendon"
     RIGID = "rigid"
-    MODEL = "model"
-    MJCF = "mjcf"
-
-    @property
-    def built_in(self) -> bool:
-        """A plant this module builds (``tendon``, ``rigid``)."""
-        return self in (PlantKind.TENDON, PlantKind.RIGID)
 
 
 def _vec(a) -> str:
@@ -69,7 +63,7 @@ def payload_inertia(mp, options: PlantOptions | None = None):
     return mp * float(options.payload_size) ** 2 / 6.0
 
 
-def default_integrator(kind: PlantKind | str) -> str:
+def default_integrator(kind: MJCFKind | str) -> str:
     """MuJoCo integrator per plant: ``RK4`` for ``rigid``, ``Euler`` (MuJoCo's default) for ``tendon``.
 
     The rigid plant validates the analytic model and drives gradient tuning, where accuracy and
@@ -77,21 +71,23 @@ def default_integrator(kind: PlantKind | str) -> str:
     solution on a random state, RK4 0.3 um (measured, ``tests/test_model_vs_mujoco.py``).
     The tendon plant, with its unilateral cable constraint, keeps MuJoCo's default Euler.
     """
-    return "RK4" if PlantKind(kind) is PlantKind.RIGID else "Euler"
+    return "RK4" if MJCFKind(kind) is MJCFKind.RIGID else "Euler"
 
 
-def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParams,
+def build_mjcf(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
                integrator: str | None = None, options: PlantOptions | None = None) -> str:
     """MJCF text of one plant, with ``vehicle`` and ``act`` parameters baked in, and the tendon
     plant's modeling choices ``options`` (``plant.options``; default options: the same text).
 
     The start configuration is hover at the origin with the arm and cable vertical.
     """
-    kind = PlantKind(kind)
-    if not kind.built_in:
-        raise ValueError(f"plant: the {kind.value!r} plant has no MJCF built here (plant.model_plant, plant.user_plant)")
+    try:
+        kind = MJCFKind(kind)
+    except ValueError:
+        raise ValueError(f"plant: the {str(kind)!r} plant has no MJCF built here (plant.model_plant, "
+                         f"plant.user_plant)") from None
     opts = options or PlantOptions()
-    if kind is not PlantKind.TENDON and not opts.is_default:
+    if kind is not MJCFKind.TENDON and not opts.is_default:
         raise ValueError(f"plant: options are the tendon plant's; the {kind.value} plant takes none")
     integrator = integrator or opts.integrator or default_integrator(kind)
     v = vehicle
@@ -111,7 +107,7 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
     air = (f' density="{float(opts.air_density):.12g}" viscosity="{float(opts.air_viscosity):.12g}"'
            if opts.air else "")
     mount = _vec(opts.arm_mount)
-    if kind is PlantKind.RIGID:
+    if kind is MJCFKind.RIGID:
         a2_range = 'limited="false"'
         payload_in_arm = f"""
           <body name="payload" pos="0 0 {-l2:.12g}">
@@ -194,22 +190,22 @@ def build_mjcf(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParam
 """
 
 
-def compile_model(kind: PlantKind | str, vehicle: VehicleParams, act: ActuatorParams,
+def compile_model(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
                   integrator: str | None = None, options: PlantOptions | None = None):
     """Compiled ``mujoco.MjModel`` of a plant (MuJoCo C side)."""
     return mujoco.MjModel.from_xml_string(build_mjcf(kind, vehicle, act, integrator, options))
 
 
-def example_path(kind: PlantKind | str):
+def example_path(kind: MJCFKind | str):
     """Path of the checked-in example model of a plant (nominal parameters)."""
-    return Path(__file__).parent / "models" / f"quadarm_{PlantKind(kind).value}.xml"
+    return Path(__file__).parent / "models" / f"quadarm_{MJCFKind(kind).value}.xml"
 
 
 def write_examples() -> list:
     """Regenerate the checked-in example models from the nominal parameters."""
     p = nominal_params()
     paths = []
-    for kind in (k for k in PlantKind if k.built_in):
+    for kind in MJCFKind:
         path = example_path(kind)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(build_mjcf(kind, p.vehicle, p.actuator))

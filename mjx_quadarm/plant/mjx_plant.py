@@ -1,6 +1,6 @@
 """The high-fidelity plant in MuJoCo MJX at 1 kHz (SPEC section 3).
 
-``Plant(kind)`` is built once (it compiles the MJCF and puts it on the device); its methods are
+``BuiltinPlant(kind)`` is built once (it compiles the MJCF and puts it on the device); its methods are
 pure functions of one vehicle, to be batched with ``jax.vmap`` by the engine:
 
 - ``plant.model(params)``: the ``mjx.Model`` with the vehicle's masses, inertias and lengths
@@ -23,7 +23,7 @@ identified the link-1 mass 6.5 % off and two inertia combinations 15-16 % off (0
 with MuJoCo's defaults, about the same with two Newton iterations: one is not enough there;
 docs/sysid.md).
 
-Options: ``Plant("tendon", options=PlantOptions(...))`` builds the tendon plant with the authors'
+Options: ``BuiltinPlant("tendon", options=PlantOptions(...))`` builds the tendon plant with the authors'
 modeling choices (``plant.options``: spring cable, box payload with an offset attachment, air, arm
 mount, integrator); the mass-dependent fields follow the row as above (a box's inertia with its mass,
 the spring's rest length with ``l_p``), the rest is fixed in the program. Default options build the
@@ -36,20 +36,27 @@ cable limit, whose stretch is measured per rollout.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import NamedTuple
+import numbers
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_quadarm.core import spec_fields as F
+from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import PlantParams, nominal_params
 from mjx_quadarm.plant import actuators
+from mjx_quadarm.plant import options as plant_options
+from mjx_quadarm.plant.interface import PlantConfig
 from mjx_quadarm.plant._mjx import mjx
 from mjx_quadarm.plant.measurement import cable_length, measure, payload_position
-from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, PlantKind, compile_model, payload_inertia
+from mjx_quadarm.plant.mjcf import POINT_PAYLOAD_INERTIA, MJCFKind, compile_model, payload_inertia
 from mjx_quadarm.plant.options import PlantOptions
 
 
@@ -89,11 +96,76 @@ def local_device():
 TENDON_SOLVER = (1, 4)  # (iterations, ls_iterations) of the tendon plant under Euler by default (module docstring)
 
 
+def _no_file(plant_table: dict) -> None:
+    for k in ("mjcf", "contacts", "map"):  # the mjcf plant's keys (user_plant.USER_KEYS)
+        if k in plant_table:
+            raise SpecError(f"plant.{k}: only with sweep.plant = \"mjcf\" (a vehicle of your own)")
+
+
+@dataclass(frozen=True)
+class SolverConfig(PlantConfig):
+    """Settings of an MJX plant: MuJoCo's solver iterations and line-search iterations (``None``:
+    the plant's default, module docstring) and integrator (``None``: the plant's default)."""
+
+    SWEEP_KEYS: ClassVar[tuple[str, ...]] = ("solver_iterations", "ls_iterations")
+    solver_iterations: int | None = None
+    ls_iterations: int | None = None
+    integrator: str | None = None
+
+    def __post_init__(self):
+        for k in ("solver_iterations", "ls_iterations"):
+            x = getattr(self, k)
+            if x is not None and (isinstance(x, bool) or not isinstance(x, numbers.Integral) or x < 1):
+                raise ValueError(f"{k}: must be a positive integer, got {x!r}")
+        if self.integrator is not None and self.integrator not in plant_options.INTEGRATORS:
+            raise ValueError(f"integrator: {self.integrator!r} is not one of {', '.join(plant_options.INTEGRATORS)}")
+
+    @classmethod
+    def _solver(cls, sweep_table: dict) -> dict:
+        return {k: F.integer(sweep_table[k], f"sweep.{k}", 1) for k in cls.SWEEP_KEYS if k in sweep_table}
+
+    @classmethod
+    def from_spec(cls, plant_table: dict, sweep_table: dict, source: str, plant: str) -> PlantConfig:
+        _no_file(plant_table)
+        PlantConfig.from_spec(plant_table, {}, source, plant)
+        return cls(**cls._solver(sweep_table))
+
+
+@dataclass(frozen=True)
+class TendonConfig(SolverConfig):
+    """The tendon plant's settings: the solver's and the modeling choices of ``plant.options``
+    (the ``[plant]`` table; its ``integrator`` is the one integrator, given once)."""
+
+    options: plant_options.PlantOptions = plant_options.PlantOptions()
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.integrator is not None and self.options.integrator not in (None, self.integrator):
+            raise ValueError(f"integrator: {self.integrator!r} given beside the options' {self.options.integrator!r}")
+
+    @classmethod
+    def from_spec(cls, plant_table: dict, sweep_table: dict, source: str, plant: str) -> PlantConfig:
+        _no_file(plant_table)
+        try:
+            opts = plant_options.from_table(plant_table, "plant")
+        except ValueError as e:
+            raise SpecError(str(e)) from None
+        return cls(**cls._solver(sweep_table), options=opts)
+
+    def hashed(self) -> dict:
+        return {} if self.options.is_default else {"plant_options": self.options.as_dict()}
+
+    def with_options(self, options: plant_options.PlantOptions) -> TendonConfig:
+        """The same settings with other modeling choices (a ``[variants]`` entry)."""
+        return dataclasses.replace(self, options=options)
+
+
 class MJXPlant:
-    """What the MJX plants share (``Plant`` here, ``user_plant.UserPlant``): start states, the step
-    (mixer, lags, the plant's controls, ``mjx.step``) and the compact carry. A subclass gives
-    ``model(params)``, ``q10_to_mj(params, q, qd)``, ``_controls(act, omega, tau, dtype)`` (MuJoCo's
-    ``ctrl`` of the rotor speeds and arm torques) and ``body_uav`` (the body gusts push)."""
+    """What the MJX plants share (``BuiltinPlant`` here, ``user_plant.UserPlant``): start states, the
+    steps (mixer, lags, the plant's controls, ``mjx.step``), the compact carry and the velocity map.
+    A subclass gives ``model(params)``, ``q10_to_mj(params, q, qd)``, ``_controls(act, omega, tau,
+    dtype)`` (MuJoCo's ``ctrl`` of the rotor speeds and arm torques), ``_ctrl(thrusts, tau, dtype)``
+    (of given thrusts and torques) and ``body_uav`` (the body gusts push)."""
 
     def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> PlantState:
         """Plant state at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque.
@@ -134,6 +206,17 @@ class MJXPlant:
         data = mjx.step(self.model(params), data)
         return PlantState(data, omega, tau)
 
+    def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:
+        """Advance one period with 4 rotor thrusts [N] and 2 arm torques [N m] (clamped to the
+        ranges of ``actuators.clamp_controls``), no mixer or lag."""
+        thrusts, tau = actuators.clamp_controls(params.actuator, ctrl[0:4], ctrl[4:6])
+        data = state.data.replace(ctrl=self._ctrl(thrusts, tau, state.data.qpos.dtype))
+        return state._replace(data=mjx.step(self.model(params), data))
+
+    def velocity_jacobian(self, params: PlantParams, q):
+        """``J = d qvel / d q_dot`` (nv x 10), so that ``M_10 = J^T M_mj J`` (SPEC section 4)."""
+        return jax.jacfwd(lambda qd: self.q10_to_mj(params, q, qd)[1])(jnp.zeros_like(q))
+
     def compact(self, state: PlantState) -> CompactState:
         """The part of ``state`` the next step needs (``CompactData``)."""
         d = state.data
@@ -147,19 +230,20 @@ class MJXPlant:
 
 
 
-class Plant(MJXPlant):
+class BuiltinPlant(MJXPlant):
     """One of the two plants of SPEC section 3; see the module docstring."""
 
-    def __init__(self, kind: PlantKind | str = PlantKind.TENDON, nominal: PlantParams | None = None,
+    def __init__(self, kind: MJCFKind | str = MJCFKind.TENDON, nominal: PlantParams | None = None,
                  solver_iterations: int | None = None, ls_iterations: int | None = None,
                  integrator: str | None = None, options: PlantOptions | None = None):
-        self.kind = PlantKind(kind)
+        self.kind = MJCFKind(kind)
+        self.name = self.kind.value
         self.options = options or PlantOptions()
         # measurement's geometry of the options, None by default (the default path, op for op)
         self._geometry = None if self.options.is_default else self.options
         nominal = nominal or nominal_params()
         self.mj_model = compile_model(self.kind, nominal.vehicle, nominal.actuator, integrator, self.options)
-        if self.kind is PlantKind.TENDON and self.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
+        if self.kind is MJCFKind.TENDON and self.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
             solver_iterations = TENDON_SOLVER[0] if solver_iterations is None else solver_iterations
             ls_iterations = TENDON_SOLVER[1] if ls_iterations is None else ls_iterations
         if solver_iterations is not None:
@@ -184,7 +268,7 @@ class Plant(MJXPlant):
         v = params.vehicle
         dt = m.body_mass.dtype
         f = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
-        rigid = self.kind is PlantKind.RIGID
+        rigid = self.kind is MJCFKind.RIGID
         ip = POINT_PAYLOAD_INERTIA * jnp.ones(3, dt) if rigid else payload_inertia(f(v.mp), self.options) * jnp.ones(3, dt)
         mass = m.body_mass.at[self.body_uav].set(f(v.m0)).at[self.body_link1].set(f(v.m1))
         mass = mass.at[self.body_link2].set(f(v.m2)).at[self.body_payload].set(f(v.mp))
@@ -226,7 +310,7 @@ class Plant(MJXPlant):
             fk = kin.forward_kinematics(v, qq)
             quat = kin.quat_from_R(fk.R_world_body)
             head = jnp.concatenate([qq[0:3], quat, qq[6:8]])
-            if self.kind is PlantKind.RIGID:
+            if self.kind is MJCFKind.RIGID:
                 d_local = fk.R_world_link2.T @ (-kin.cable_dir(qq[8], qq[9]))
                 b = jnp.arctan2(-d_local[0], -d_local[2])
                 a = jnp.arctan2(d_local[1], jnp.sqrt(d_local[0] ** 2 + d_local[2] ** 2))
@@ -242,24 +326,19 @@ class Plant(MJXPlant):
         qpos, qpos_dot = jax.jvp(pos_map, (q,), (qd,))
         w_b = kin.T_body_euler(q[3:6]) @ qd[3:6]
         head = jnp.concatenate([qd[0:3], w_b, qd[6:8]])
-        if self.kind is PlantKind.RIGID:
+        if self.kind is MJCFKind.RIGID:
             qvel = jnp.concatenate([head, qpos_dot[9:11]])
         else:
             qvel = jnp.concatenate([head, qpos_dot[9:12], jnp.zeros(3, q.dtype)])
         return qpos, qvel
 
-    def velocity_jacobian(self, params: PlantParams, q):
-        """``J = d qvel / d q_dot`` (nv x 10), so that ``M_10 = J^T M_mj J`` (SPEC section 4)."""
-        return jax.jacfwd(lambda qd: self.q10_to_mj(params, q, qd)[1])(jnp.zeros_like(q))
+    def _ctrl(self, thrusts, tau, dtype):
+        """MuJoCo's ``ctrl`` of rotor thrusts [N] and arm torques [N m] (gear 1)."""
+        return jnp.concatenate([thrusts, tau]).astype(dtype)
 
     def _controls(self, act, omega, tau, dtype):
         """MuJoCo's ``ctrl``: the four rotor thrusts [N] and the two arm torques [N m] (gear 1)."""
         return jnp.concatenate([actuators.rotor_thrusts(act, omega), tau]).astype(dtype)
-
-    def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:
-        """Advance one period with raw MuJoCo ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
-        data = mjx.step(self.model(params), state.data.replace(ctrl=ctrl.astype(state.data.qpos.dtype)))
-        return state._replace(data=data)
 
     def measure(self, params: PlantParams, state: PlantState):
         """10-DOF ``(q, q_dot)`` of the current state (see ``measurement.measure``)."""

@@ -13,14 +13,14 @@ mass (generalized force ``Q_ext = [f, 0, ...]``, since ``q[0:3]`` is that point)
 rigid (length ``l_p``, never slack); joint 2 has no range limit (as on the rigid plant).
 
 Why: reverse mode through MJX's generic RK4 costs the tuner most of its time; this plant is a few
-times cheaper to differentiate and to compile (docs/tuning.md, results/bench/NOTES.md). Same
-interface as ``mjx_plant.Plant``: ``init``, ``step(params, state, u)``, ``step_wrench``,
-``measure``, ``compact``/``expand``, ``cable_length``, ``payload_position``. Its state is compact
-already (``ModelState``).
+times cheaper to differentiate and to compile (docs/tuning.md, results/bench/NOTES.md). The
+interface is ``plant.interface.Plant``; its state is compact already (``ModelState``). Its only
+setting (``ModelConfig``) is the integrator, RK4.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -29,8 +29,19 @@ from mjx_quadarm.model import dynamics as dyn
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import PlantParams
 from mjx_quadarm.plant import actuators
-from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.plant.options import PlantOptions
+from mjx_quadarm.plant.interface import PlantConfig
+
+
+@dataclass(frozen=True)
+class ModelConfig(PlantConfig):
+    """The model plant's settings: its integrator (``None`` or ``"RK4"``, the only one it has); it
+    reads no ``[plant]`` keys and has no constraint solver."""
+
+    integrator: str | None = None
+
+    def __post_init__(self):
+        if self.integrator not in (None, "RK4"):
+            raise ValueError(f"integrator: the model plant integrates with RK4, not {self.integrator!r}")
 
 
 class ModelState(NamedTuple):
@@ -61,18 +72,11 @@ def rk4(params: PlantParams, q, qd, u, dt, f_ext_world=None):
 class ModelPlant:
     """The 10-DOF model behind the plant interface; see the module docstring."""
 
-    kind = PlantKind.MODEL
+    name = "model"
 
-    def __init__(self, kind: PlantKind | str = PlantKind.MODEL, nominal: PlantParams | None = None,
-                 solver_iterations: int | None = None, ls_iterations: int | None = None, integrator: str | None = None,
-                 options: PlantOptions | None = None):
-        """``nominal`` and the solver settings are the MJX plants' arguments (nothing to build here)."""
-        if PlantKind(kind) is not PlantKind.MODEL:
-            raise ValueError(f"plant: ModelPlant flies 'model', not {kind!r}")
-        if options is not None and not options.is_default:
-            raise ValueError("plant: options are the tendon plant's; the model plant takes none")
-        if integrator not in (None, "RK4"):
-            raise ValueError(f"integrator: the model plant integrates with RK4, not {integrator!r}")
+    def __init__(self, config: ModelConfig | None = None, nominal: PlantParams | None = None):
+        """Nothing to build (``nominal``, the parameters an MJCF would be compiled at, is unused)."""
+        self.config = config or ModelConfig()
 
     def init(self, params: PlantParams, q, qd=None, omega_rotor=None) -> ModelState:
         """State at ``(q, q_dot)`` with rotors at hover speed (or ``omega_rotor``) and zero arm torque."""
@@ -83,10 +87,8 @@ class ModelPlant:
         return ModelState(q, jnp.asarray(qd, q.dtype), omega, jnp.zeros(2, q.dtype))
 
     def _ctrl(self, params: PlantParams, omega, tau):
-        """What MuJoCo's actuators would apply: rotor thrusts in their range, torques in ``ctrlrange``."""
-        act = params.actuator
-        thrusts = jnp.clip(actuators.rotor_thrusts(act, omega), 0.0, act.kf * act.omega_max**2)
-        return thrusts, jnp.clip(tau, -act.tau_joint_max, act.tau_joint_max)
+        """What MuJoCo's actuators would apply: rotor thrusts and torques in their ranges."""
+        return actuators.clamp_controls(params.actuator, actuators.rotor_thrusts(params.actuator, omega), tau)
 
     def step(self, params: PlantParams, state: ModelState, u, f_ext_world=None) -> ModelState:
         """Advance one period ``dt`` under the controller command ``u`` (6,): mixer, lags, RK4."""
@@ -98,10 +100,12 @@ class ModelPlant:
         return ModelState(q, qd, omega, tau)
 
     def step_wrench(self, params: PlantParams, state: ModelState, ctrl) -> ModelState:
-        """Advance one period with raw actuator ``ctrl`` (4 rotor thrusts [N], 2 torques [N m]), no mixer or lag."""
+        """Advance one period with 4 rotor thrusts [N] and 2 arm torques [N m] (clamped to the ranges
+        of ``actuators.clamp_controls``), no mixer or lag."""
         act = params.actuator
         ctrl = ctrl.astype(state.q.dtype)
-        u = jnp.concatenate([actuators.allocation_matrix(act).astype(ctrl.dtype) @ ctrl[0:4], ctrl[4:6]])
+        thrusts, tau = actuators.clamp_controls(act, ctrl[0:4], ctrl[4:6])
+        u = jnp.concatenate([actuators.allocation_matrix(act).astype(ctrl.dtype) @ thrusts, tau])
         q, qd = rk4(params, state.q, state.qd, u, act.dt)
         return state._replace(q=q, qd=qd)
 

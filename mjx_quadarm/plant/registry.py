@@ -1,38 +1,68 @@
 """The plants by name (``PLANTS``): sweeps, the tuner, single runs and sysid flights build theirs here.
 
-``tendon`` and ``rigid`` are the MJX plants of SPEC section 3 (``mjx_plant.Plant``), ``model`` the
-10-DOF model itself (``model_plant.ModelPlant``), ``mjcf`` the user's own MJCF
-(``user_plant.UserPlant``). Every plant has the same interface (``init``,
-``step``, ``step_wrench``, ``measure``, ``compact``/``expand``, ``cable_length``,
-``payload_position``), so nothing above this layer asks which kind it flies.
+Each entry is a ``plant.interface.PlantEntry``: a factory ``(config, nominal) -> Plant`` and the
+plant's config type (its settings, typed). Built in: ``tendon`` and ``rigid``, the MJX plants of
+SPEC section 3 (``mjx_plant.BuiltinPlant``), ``model``, the 10-DOF model itself
+(``model_plant.ModelPlant``), and ``mjcf``, the user's own MJCF (``user_plant.UserPlant``). A plant
+of your own: ``PLANTS.register("name", PlantEntry(factory, MyConfig))`` before the spec is read;
+``sweep.plant = "name"`` then flies it (tests/test_plant_interface.py).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from mjx_quadarm.core.registry import Registry
 from mjx_quadarm.model.params import PlantParams
-from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.plant.mjx_plant import Plant
-from mjx_quadarm.plant.model_plant import ModelPlant
-from mjx_quadarm.plant.options import PlantOptions
-from mjx_quadarm.plant.user_mjcf import UserModel
-from mjx_quadarm.plant.user_plant import UserPlant
-
-PLANTS: Registry = Registry("plant")
-PLANTS.register(PlantKind.TENDON.value, Plant)
-PLANTS.register(PlantKind.RIGID.value, Plant)
-PLANTS.register(PlantKind.MODEL.value, ModelPlant)
-PLANTS.register(PlantKind.MJCF.value, UserPlant)
+from mjx_quadarm.plant.interface import Plant, PlantConfig, PlantEntry
+from mjx_quadarm.plant.mjx_plant import BuiltinPlant, SolverConfig, TendonConfig
+from mjx_quadarm.plant.model_plant import ModelConfig, ModelPlant
+from mjx_quadarm.plant.user_plant import UserConfig, UserPlant
 
 
-def make_plant(kind: PlantKind | str, nominal: PlantParams | None = None, solver_iterations: int | None = None,
-               ls_iterations: int | None = None, integrator: str | None = None, options: PlantOptions | None = None,
-               user: UserModel | None = None, contacts: bool = False):
-    """The plant ``kind`` (solver settings and integrator apply to the MJX plants; the model plant
-    integrates with RK4 and refuses another integrator; ``options``, the modeling choices of
-    ``plant.options``, are the tendon plant's; ``user`` and ``contacts``, a loaded user MJCF
-    (``user_mjcf.load``) and whether its contacts act, the ``mjcf`` plant's)."""
-    kind = PlantKind(kind)
-    extra = {"user": user, "contacts": contacts} if kind is PlantKind.MJCF else {}
-    return PLANTS.get(kind.value)(kind, nominal, solver_iterations=solver_iterations, ls_iterations=ls_iterations,
-                                  integrator=integrator, options=options, **extra)
+@dataclass(frozen=True)
+class RigidConfig(SolverConfig):
+    """The rigid plant's settings: the solver's (``SolverConfig``); no modeling choices."""
+
+
+def _tendon(config: TendonConfig, nominal: PlantParams | None) -> BuiltinPlant:
+    return BuiltinPlant("tendon", nominal, config.solver_iterations, config.ls_iterations, config.integrator,
+                        config.options)
+
+
+def _rigid(config: RigidConfig, nominal: PlantParams | None) -> BuiltinPlant:
+    return BuiltinPlant("rigid", nominal, config.solver_iterations, config.ls_iterations, config.integrator)
+
+
+PLANTS: Registry[PlantEntry] = Registry("plant")
+PLANTS.register("tendon", PlantEntry(_tendon, TendonConfig, "MJX, a tendon cable to a sphere payload (SPEC 3)"))
+PLANTS.register("rigid", PlantEntry(_rigid, RigidConfig, "MJX, a rigid massless rod to a point payload (SPEC 3)"))
+PLANTS.register("model", PlantEntry(ModelPlant, ModelConfig, "the 10-DOF model in pure JAX, RK4 (eqs. 7-9)"))
+PLANTS.register("mjcf", PlantEntry(UserPlant, UserConfig, "MJX on your own MJCF ([plant] mjcf and [plant.map])",
+                                   defaults_fly=False))
+
+
+def default_plants() -> tuple[str, ...]:
+    """The plants that fly with their defaults (``PlantEntry.defaults_fly``)."""
+    return tuple(n for n in PLANTS if PLANTS.get(n).defaults_fly)
+
+
+def config_of(name: str, **settings) -> PlantConfig:
+    """The plant ``name``'s config from keyword settings (``None`` values: the plant's defaults); a
+    setting the plant does not have is a ``ValueError`` naming it."""
+    return PLANTS.get(name).config.of(str(name), **settings)
+
+
+def make_plant(name: str, nominal: PlantParams | None = None, config: PlantConfig | None = None,
+               **settings) -> Plant:
+    """The plant ``name``, built from ``config`` (or from keyword ``settings``, ``config_of``) at
+    the parameters ``nominal`` (Table 3's by default)."""
+    entry = PLANTS.get(name)
+    if config is None:
+        config = entry.config.of(str(name), **settings)
+    elif settings:
+        raise ValueError(f"plant: give {name!r} a config or settings, not both")
+    if not isinstance(config, entry.config):
+        raise ValueError(f"plant: the {name!r} plant's settings are a {entry.config.__name__}, "
+                         f"not a {type(config).__name__}")
+    return entry.factory(config, nominal)

@@ -29,6 +29,9 @@ from the hook along the swing direction, rotor hinges at rest.
 
 from __future__ import annotations
 
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -39,8 +42,9 @@ from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import PlantParams, nominal_vehicle
 from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant._mjx import mjx
-from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.plant.mjx_plant import MJXPlant, PlantState, local_device
+from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.plant import user_mjcf
+from mjx_quadarm.plant.mjx_plant import MJXPlant, PlantState, SolverConfig, local_device
 from mjx_quadarm.plant.user_mjcf import UserModel, plant_model, under
 
 _TABLE3 = nominal_vehicle()
@@ -53,22 +57,63 @@ def _quat_mul(a, b):
                       w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
+USER_KEYS = ("mjcf", "contacts", "map")  # the [plant] keys of the mjcf plant
+
+
+@dataclass(frozen=True)
+class UserConfig(SolverConfig):
+    """The mjcf plant's settings: the solver's (``SolverConfig``; ``None``: the file's), the file
+    (``mjcf``, its SHA-256 hashed into the spec), the loaded and checked model with its map
+    (``user``, ``user_mjcf.load``) and whether contacts act (``contacts``)."""
+
+    mjcf: str | None = None
+    sha256: str | None = None
+    contacts: bool = False
+    user: UserModel | None = field(default=None, compare=False, repr=False)
+
+    @classmethod
+    def from_spec(cls, plant_table: dict, sweep_table: dict, source: str, plant: str) -> UserConfig:
+        """``[plant] mjcf`` (relative to the spec), ``contacts`` and ``[plant.map]``; the file is
+        loaded and checked here (one line naming the field on bad input)."""
+        for k in plant_table:
+            if k not in USER_KEYS:
+                raise SpecError(f"plant.{k}: the mjcf plant's modeling choices are its file's; its [plant] keys "
+                                f"are {', '.join(USER_KEYS)}")
+        if "mjcf" not in plant_table or not isinstance(plant_table["mjcf"], str):
+            raise SpecError("plant.mjcf: sweep.plant = \"mjcf\" needs the path of your MJCF file (relative to the spec)")
+        path = Path(plant_table["mjcf"])
+        if not path.is_absolute() and source != "<string>":
+            path = Path(source).parent / path
+        contacts = plant_table.get("contacts", False)
+        if not isinstance(contacts, bool):
+            raise SpecError(f"plant.contacts: must be true or false, got {contacts!r}")
+        try:
+            user = user_mjcf.load(path, user_mjcf.parse_map(plant_table.get("map"), "plant.map"))
+            if contacts:
+                user_mjcf.check_contacts(user.mj_model)
+        except ValueError as e:
+            raise SpecError(str(e)) from None
+        return cls(**cls._solver(sweep_table), mjcf=str(path), sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+                   contacts=contacts, user=user)
+
+    def hashed(self) -> dict:
+        return {"mjcf": {"sha256": self.sha256, "map": self.user.vehicle_map._asdict(), "contacts": self.contacts}}
+
+
 class UserPlant(MJXPlant):
-    """The plant of a user's MJCF (module docstring); the interface of ``mjx_plant.Plant``."""
+    """The plant of a user's MJCF (module docstring); ``plant.interface.Plant``."""
 
-    kind = PlantKind.MJCF
+    name = "mjcf"
 
-    def __init__(self, kind: PlantKind | str = PlantKind.MJCF, nominal: PlantParams | None = None,
-                 solver_iterations: int | None = None, ls_iterations: int | None = None,
-                 integrator: str | None = None, options=None, user: UserModel | None = None, contacts: bool = False):
-        if PlantKind(kind) is not PlantKind.MJCF:
-            raise ValueError(f"plant: UserPlant flies 'mjcf', not {kind!r}")
-        if user is None:
+    def __init__(self, config: UserConfig, nominal: PlantParams | None = None):
+        if config.user is None:
             raise ValueError("plant: the mjcf plant needs a file and its map ([plant] mjcf and [plant.map])")
-        if options is not None and not options.is_default:
-            raise ValueError("plant: options are the tendon plant's; the mjcf plant's choices are its file's")
+        self.config = config
+        user, contacts, integrator = config.user, config.contacts, config.integrator
+        solver_iterations, ls_iterations = config.solver_iterations, config.ls_iterations
         self.user = user
         self.body_uav = user.body_base  # the body gusts push
+        self.site_hook, self.site_payload = user.site_hook, user.site_attachment  # the cable's two ends
         if abs(float(user.mj_model.opt.timestep) - 1e-3) > 1e-12:
             raise ValueError(f"plant.mjcf: the file's timestep is {user.mj_model.opt.timestep} s; the loop runs at "
                              f"0.001 s")
@@ -208,12 +253,6 @@ class UserPlant(MJXPlant):
     def _controls(self, act, omega, tau, dtype):
         """MuJoCo's ``ctrl`` of the mapped actuators: thrust / thrust gear, torque / arm gear."""
         return self._ctrl(actuators.rotor_thrusts(act, omega), tau, dtype)
-
-    def step_wrench(self, params: PlantParams, state: PlantState, ctrl) -> PlantState:
-        """Advance one period with 4 rotor thrusts [N] and 2 arm torques [N m], no mixer or lag."""
-        dtype = state.data.qpos.dtype
-        data = state.data.replace(ctrl=self._ctrl(ctrl[0:4], ctrl[4:6], dtype))
-        return state._replace(data=mjx.step(self.model(params), data))
 
     def measure(self, params: PlantParams, state: PlantState):
         """10-DOF ``(q, q_dot)`` of the current state (module docstring)."""

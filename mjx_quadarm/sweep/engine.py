@@ -112,11 +112,11 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
                                  want, budget)
         interrupt.check()  # a SIGINT while compiling stops here, between jit calls
         n_programs = 1 if comp.new else 0
-        msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant.value} plant "
+        msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant} plant "
                f"({len(rows)} rows of {rows['scenario'].nunique()} scenarios and "
                f"{rows[['controller', 'mode', 'estimator']].drop_duplicates().shape[0]} controller variants; batch "
                f"{comp.batch}, {comp.compile_s:.1f} s)" if comp.new else
-               f"{spec.name}: reusing this process's sweep program for the {spec.plant.value} plant (batch {comp.batch})")
+               f"{spec.name}: reusing this process's sweep program for the {spec.plant} plant (batch {comp.batch})")
         print(msg, file=sys.stderr, flush=True)
         bar.set_description(spec.name)
         try:
@@ -145,7 +145,7 @@ def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, c
     wall = time.perf_counter() - t0
     df = pd.concat([rows.drop(columns=["window_start_s"]).reset_index(drop=True),
                     pd.DataFrame(metrics_rows)], axis=1)
-    df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant.value)
+    df.insert(df.columns.get_loc("seed") + 1, "plant", spec.plant)
     for k, v in prov.items():
         df[k] = v
     df["chunk"] = chunk.index

@@ -21,7 +21,7 @@ wait raises it as ``PeerFailed``. The processes then leave in an order that keep
 each acknowledges the message, the failing process waits for the acknowledgements, and process 0
 (which hosts the runtime's coordinator) leaves last. A process that dies without a word (``kill
 -9``, a lost host) stops sending heartbeats: after ``heartbeat_timeout_s`` the runtime ends every
-other process (``mjx_quadarm.supervisor`` turns that into one line, exit 3).
+other process (``mjx_quadarm.sweep.supervisor`` turns that into one line, exit 3).
 
 Every wait has a deadline (``deadlines``: ``wait_timeout_s``; the runtime's own ``init_timeout_s``
 and ``heartbeat_timeout_s``). Rerunning the same commands resumes: finished chunks and tuning

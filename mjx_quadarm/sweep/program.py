@@ -35,7 +35,7 @@ from mjx_quadarm.loop.closed_loop import Carry, Extras, Loop, Row
 from mjx_quadarm.loop.columns import true_param_columns
 from mjx_quadarm.loop.rollout import index_tree
 from mjx_quadarm.model.params import PlantParams, nominal_params, scale_vehicle, with_links
-from mjx_quadarm.plant.registry import make_plant
+from mjx_quadarm.plant.registry import PLANTS, make_plant
 from mjx_quadarm.sweep import design
 
 SEGMENT_STEPS = 1000  # steps per program call (1 s at 1 kHz)
@@ -262,12 +262,10 @@ _PLANTS: dict = {}
 
 
 def plant_for(spec):
-    key = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
-           spec.contacts, str(float_dtype()))  # MJX fields take the dtype
+    """The spec's plant, built once per process for each plant, config and float type."""
+    key = (spec.plant, spec.plant_config, str(float_dtype()))  # MJX fields take the dtype
     if key not in _PLANTS:
-        _PLANTS[key] = make_plant(spec.plant, solver_iterations=spec.solver_iterations,
-                                   ls_iterations=spec.ls_iterations, options=spec.plant_options,
-                                   user=spec.user_model, contacts=spec.contacts)
+        _PLANTS[key] = make_plant(spec.plant, config=spec.plant_config)
     return _PLANTS[key]
 
 
@@ -291,10 +289,9 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
     nd = len(devices)
-    batching = resolve_batching(spec.batching, devices[0].platform, spec.plant.value)
+    batching = resolve_batching(spec.batching, devices[0].platform, spec.plant)
     # what changes the traced program (the Monte-Carlo numbers, rows and gains are its arguments)
-    structure = (spec.plant, spec.solver_iterations, spec.ls_iterations, spec.plant_options, spec.mjcf_sha256,
-                 spec.contacts, spec.noise_on,
+    structure = (spec.plant, spec.plant_config, id(PLANTS.get(spec.plant)), spec.noise_on,
                  spec.gust_on, spec.design_on, batching,
                  LAWS.signature(), traj.SCENARIOS.signature(), tuple(d.id for d in devices), str(float_dtype()))
     gpu = devices[0].platform != "cpu"

@@ -28,7 +28,6 @@ is raised as ``SpecError`` (a ``ValueError``).
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -47,9 +46,9 @@ from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.loop.montecarlo import Gust, Perturbation, SensorNoise
 from mjx_quadarm.model import limits
 from mjx_quadarm.plant import options as plant_options
-from mjx_quadarm.plant import user_mjcf
-from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.plant.interface import PlantConfig
 from mjx_quadarm.plant.options import PlantOptions
+from mjx_quadarm.plant.registry import PLANTS
 from mjx_quadarm.sweep import design, tune_spec
 from mjx_quadarm.sweep.tune_spec import TuneSpec
 from mjx_quadarm.sysid.pipeline import load_models
@@ -85,12 +84,11 @@ class Experiment:
 @dataclass(frozen=True)
 class SweepSpec:
     name: str
-    plant: PlantKind
+    plant: str  # a name in plant.registry.PLANTS
     base_seed: int
     chunk_size: int
     memory_budget_mb: float  # 0: automatic
-    solver_iterations: int | None
-    ls_iterations: int | None
+    plant_config: PlantConfig  # the plant's own settings ([plant] and its [sweep] keys), typed by the plant
     perturbation: Perturbation
     noise: SensorNoise
     gust: Gust
@@ -104,12 +102,6 @@ class SweepSpec:
     # [sensitivity]: derivatives at one design point after the sweep (``tune.sensitivity``); they do
     # not change the rows, so they stay out of the config hash
     sensitivity: design.SensitivityPoint | None = field(default=None, compare=False)
-    plant_options: PlantOptions = PlantOptions()  # [plant]: the tendon plant's modeling choices (plant.options)
-    # plant = "mjcf": the user's file ([plant] mjcf, its SHA-256 hashed), its map and contacts
-    mjcf_path: str | None = None
-    mjcf_sha256: str | None = None
-    contacts: bool = False
-    user_model: object = field(default=None, compare=False)  # plant.user_mjcf.UserModel, loaded and checked
     # [variants]: named option sets, one sub-sweep each (``variants_of``); empty for a plain spec
     variants: tuple[tuple[str, PlantOptions], ...] = ()
     # [sweep] batching: how the one-vehicle program is batched (``sweep.program.BATCHINGS``): "auto"
@@ -137,8 +129,11 @@ class SweepSpec:
     def normalized(self) -> dict:
         """Everything that determines the results, as plain JSON types (hashed into ``config_hash``)."""
         return {
-            "name": self.name, "plant": self.plant.value, "base_seed": self.base_seed, "chunk_size": self.chunk_size,
-            "solver_iterations": self.solver_iterations, "ls_iterations": self.ls_iterations,
+            # the solver keys stay where they were (so a folder's hash holds), the plant's other settings
+            # follow the experiments (PlantConfig.hashed)
+            "name": self.name, "plant": self.plant, "base_seed": self.base_seed, "chunk_size": self.chunk_size,
+            "solver_iterations": getattr(self.plant_config, "solver_iterations", None),
+            "ls_iterations": getattr(self.plant_config, "ls_iterations", None),
             "perturbation": self.perturbation._asdict(), "noise": self.noise._asdict(), "gust": self.gust._asdict(),
             "experiments": [{"name": e.name, "scenario": e.scenario.value,
                              "controllers": [f"{c}/{m.value}" for c, m in e.controllers],
@@ -151,9 +146,7 @@ class SweepSpec:
                              **({"corner_radius": list(e.corner_radius)}
                                 if e.corner_radius != (traj.SQUARE_RADIUS,) else {})}
                             for e in self.experiments],
-            **({"plant_options": self.plant_options.as_dict()} if not self.plant_options.is_default else {}),
-            **({"mjcf": {"sha256": self.mjcf_sha256, "map": self.user_model.vehicle_map._asdict(),
-                         "contacts": self.contacts}} if self.mjcf_path else {}),
+            **self.plant_config.hashed(),
             **({"variants": {n: o.as_dict() for n, o in self.variants}} if self.variants else {}),
             **({"batching": self.batching} if self.batching != "auto" else {}),
             **({"tune": self.tune.normalized()} if self.tune else {}),
@@ -328,15 +321,12 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
     batching = sw.get("batching", "auto")
     if batching not in ("auto", "vmap", "soa"):
         raise SpecError(f"sweep.batching: must be one of auto, vmap, soa; got {batching!r}")
-    try:
-        plant = PlantKind(sw.get("plant", "tendon"))
-    except ValueError:
-        raise SpecError(f"sweep.plant: unknown plant {sw.get('plant')!r}; choose from "
-                        f"{', '.join(k.value for k in PlantKind)}") from None
+    plant = sw.get("plant", "tendon")
+    if not isinstance(plant, str) or plant not in PLANTS:
+        raise SpecError(f"sweep.plant: unknown plant {plant!r}; choose from {', '.join(PLANTS.names())}")
     seeds = F.seeds(sw.get("seeds", 1), "sweep.seeds")
     chunk = F.integer(sw.get("chunk_size", 4096), "sweep.chunk_size", 1)
     budget = F.nonneg(sw.get("memory_budget_mb", 0), "sweep.memory_budget_mb")
-    iters = {k: (F.integer(sw[k], f"sweep.{k}", 1) if k in sw else None) for k in ("solver_iterations", "ls_iterations")}
 
     mc = doc.get("montecarlo", {})
     F.check_keys(mc, "montecarlo", set(Perturbation._fields) | {"noise", "gust"})
@@ -392,17 +382,14 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
             raise SpecError(str(e)) from None
         gains_path = str(gp)
     sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
-    options, variants = _plant_options(doc, plant)
-    mjcf_path, mjcf_sha256, contacts, user_model = _user_plant(doc, plant, source)
+    plant_config, variants = _plant_config(doc, plant, sw, source)
     name = sw.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise SpecError(f"sweep.name: must be a non-empty string, got {name!r}")
-    spec = SweepSpec(name, plant, base_seed,
-                     chunk, budget, iters["solver_iterations"], iters["ls_iterations"], pert, noise, gust,
+    spec = SweepSpec(name, plant, base_seed, chunk, budget, plant_config, pert, noise, gust,
                      tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
                      design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,
-                     plant_options=options, variants=variants, mjcf_path=mjcf_path, mjcf_sha256=mjcf_sha256,
-                     contacts=contacts, user_model=user_model, batching=batching)
+                     variants=variants, batching=batching)
     if spec.has_tuned and tune is None and gains_path is None:
         e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
@@ -423,55 +410,38 @@ def _options(table, path: str) -> PlantOptions:
         raise SpecError(str(e)) from None
 
 
-USER_KEYS = ("mjcf", "contacts", "map")  # [plant] keys of plant = "mjcf" (the rest are options)
+PLANT_SWEEP_KEYS = ("solver_iterations", "ls_iterations")  # the [sweep] keys that belong to a plant
 
 
-def _user_plant(doc: dict, plant: PlantKind, source: str):
-    """``(path, sha256, contacts, UserModel)`` of ``plant = "mjcf"`` (``[plant] mjcf``, ``[plant.map]``),
-    loaded and checked; ``(None, None, False, None)`` for the other plants."""
-    t = doc.get("plant", {})
-    if plant is not PlantKind.MJCF:
-        for k in USER_KEYS:
-            if k in t:
-                raise SpecError(f"plant.{k}: only with sweep.plant = \"mjcf\" (a vehicle of your own)")
-        return None, None, False, None
-    if "mjcf" not in t or not isinstance(t["mjcf"], str):
-        raise SpecError("plant.mjcf: sweep.plant = \"mjcf\" needs the path of your MJCF file (relative to the spec)")
-    path = Path(t["mjcf"])
-    if not path.is_absolute() and source != "<string>":
-        path = Path(source).parent / path
-    contacts = t.get("contacts", False)
-    if not isinstance(contacts, bool):
-        raise SpecError(f"plant.contacts: must be true or false, got {contacts!r}")
-    try:
-        user = user_mjcf.load(path, user_mjcf.parse_map(t.get("map"), "plant.map"))
-        if contacts:
-            user_mjcf.check_contacts(user.mj_model)
-    except ValueError as e:
-        raise SpecError(str(e)) from None
-    return str(path), hashlib.sha256(path.read_bytes()).hexdigest(), contacts, user
-
-
-def _plant_options(doc: dict, plant: PlantKind):
-    """``[plant]`` (the options of every row) and ``[variants]`` (named option sets on top of them;
-    ``"authors"`` names the authors' set, ``plant.options.AUTHORS``)."""
+def _plant_config(doc: dict, plant: str, sw: dict, source: str):
+    """The plant's config (its ``PlantConfig.from_spec`` reads ``[plant]`` and its ``[sweep]`` keys)
+    and ``[variants]`` (named option sets on top of ``[plant]``, for a plant whose config has
+    ``with_options``; ``"authors"`` names the authors' set, ``plant.options.AUTHORS``)."""
     table = doc.get("plant", {})
     if not isinstance(table, dict):
         raise SpecError("plant: must be a table [plant]")
-    base = _options({k: v for k, v in table.items() if k not in USER_KEYS}, "plant")
-    variants = []
+    entry = PLANTS.get(plant)
+    for k in PLANT_SWEEP_KEYS:
+        if k in sw and k not in entry.config.SWEEP_KEYS:
+            raise SpecError(f"sweep.{k}: the {plant!r} plant has no constraint solver")
+    try:
+        config = entry.config.from_spec(table, sw, source, plant)
+    except ValueError as e:
+        raise SpecError(str(e)) from None
     vt = doc.get("variants", {})
     if not isinstance(vt, dict):
         raise SpecError("variants: must be a table [variants] of name = { options } entries")
+    if vt and not hasattr(config, "with_options"):
+        raise SpecError(f"variants: options are the tendon plant's; sweep.plant is {plant!r}")
+    variants = []
     for name, table in vt.items():
         path = f"variants.{name}"
         if table == "authors":
             variants.append((name, plant_options.AUTHORS))
             continue
-        variants.append((name, _options({**base.as_dict(), **table} if isinstance(table, dict) else table, path)))
-    if plant is not PlantKind.TENDON and (not base.is_default or variants):
-        raise SpecError(f"plant: options are the tendon plant's; sweep.plant is {plant.value!r}")
-    return base, tuple(variants)
+        variants.append((name, _options({**config.options.as_dict(), **table} if isinstance(table, dict) else table,
+                                        path)))
+    return config, tuple(variants)
 
 
 def variants_of(spec: SweepSpec):
@@ -479,7 +449,8 @@ def variants_of(spec: SweepSpec):
     variant's options, named ``<spec>-<variant>``), or ``[(None, spec)]`` for a plain spec."""
     if not spec.variants:
         return [(None, spec)]
-    return [(n, replace(spec, name=f"{spec.name}-{n}", plant_options=o, variants=())) for n, o in spec.variants]
+    return [(n, replace(spec, name=f"{spec.name}-{n}", plant_config=spec.plant_config.with_options(o), variants=()))
+            for n, o in spec.variants]
 
 
 def load(path: str | Path) -> SweepSpec:

@@ -12,7 +12,7 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.loop.loss import LossWeights
 from mjx_quadarm.model import limits
-from mjx_quadarm.plant.mjcf import PlantKind
+from mjx_quadarm.plant.registry import default_plants
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class TuneSpec:
     """
 
     mode: SwingMode
-    plant: PlantKind
+    plant: str  # a plant that flies with its defaults (plant.registry.default_plants)
     steps: int
     learning_rate: float
     clip_norm: float
@@ -69,7 +69,7 @@ class TuneSpec:
         return int(round((self.horizon_s - self.start_s) / self.window_s))
 
     def normalized(self) -> dict:
-        return {"mode": self.mode.value, "plant": self.plant.value, "steps": self.steps,
+        return {"mode": self.mode.value, "plant": self.plant, "steps": self.steps,
                 "learning_rate": self.learning_rate, "clip_norm": self.clip_norm, "start_s": self.start_s,
                 "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
                 "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
@@ -94,13 +94,9 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
         mode = SwingMode(g["mode"])
     except ValueError:
         raise SpecError(f"tune.mode: unknown swing mode {g['mode']!r}; choose from none, arm, uav, coop") from None
-    try:
-        plant = PlantKind(g["plant"])
-        if plant is PlantKind.MJCF:
-            raise ValueError
-    except ValueError:
-        raise SpecError(f"tune.plant: unknown plant {g['plant']!r}; the tuner trains on "
-                        f"{', '.join(k.value for k in PlantKind if k is not PlantKind.MJCF)}") from None
+    plant = g["plant"]
+    if plant not in default_plants():
+        raise SpecError(f"tune.plant: unknown plant {plant!r}; the tuner trains on {', '.join(default_plants())}")
     steps = F.integer(g["steps"], "tune.steps", 1)
     lr, clip = F.number(g["learning_rate"], "tune.learning_rate"), F.number(g["clip_norm"], "tune.clip_norm")
     for name, v in (("learning_rate", lr), ("clip_norm", clip)):

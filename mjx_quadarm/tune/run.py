@@ -298,7 +298,7 @@ def _write(tdir: Path, spec, hist, initial, front, chosen, validation, info):
     if validation is not None:
         validation.to_parquet(tdir / "validation.parquet", index=False)
     hist.to_parquet(tdir / "history.parquet", index=False)
-    plot_loss_curve(hist, tdir / "loss_curve.png", f"{spec.name}: mcg/{ts.mode.value} on the {ts.plant.value} plant, "
+    plot_loss_curve(hist, tdir / "loss_curve.png", f"{spec.name}: mcg/{ts.mode.value} on the {ts.plant} plant, "
                                                    f"{info['n_vehicles']} vehicles ({ts.gradient} mode), "
                                                    f"{info['device']}")
     write_gains(tdir / "gains.toml", front[chosen], ts.mode.value, meta)

@@ -35,7 +35,7 @@ from mjx_quadarm.loop.closed_loop import Loop, Row, default_extras
 from mjx_quadarm.loop.loss import loss_terms
 from mjx_quadarm.loop.rollout import n_steps_for
 from mjx_quadarm.model.params import PlantParams, nominal_params, with_links
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.interface import Plant
 from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep.design import SensitivityPoint
 

@@ -35,7 +35,7 @@ from mjx_quadarm.loop import montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.closed_loop import Carry, Loop, Row, default_extras
 from mjx_quadarm.loop.loss import loss_terms
 from mjx_quadarm.model.params import ActuatorParams, PlantParams, VehicleParams
-from mjx_quadarm.plant.mjx_plant import Plant
+from mjx_quadarm.plant.interface import Plant
 from mjx_quadarm.tune.objective import TunableParams, to_gains
 
 

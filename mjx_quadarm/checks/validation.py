@@ -15,13 +15,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_quadarm import plant_agreement
+from mjx_quadarm.checks import plant_agreement
 from mjx_quadarm.core.numerics import float64
 from mjx_quadarm.model import dynamics as dyn, kinematics as kin
 from mjx_quadarm.model.params import PlantParams, nominal_params, thrust_bounds
 from mjx_quadarm.plant import actuators
 from mjx_quadarm.plant.measurement import cable_length, payload_position
-from mjx_quadarm.plant.mjx_plant import Plant, hover_state
+from mjx_quadarm.plant.mjx_plant import BuiltinPlant, hover_state
 
 
 class Check(NamedTuple):
@@ -71,7 +71,7 @@ def check_mass_and_gravity(n: int = 20, seed: int = 0, model_vehicle=None) -> li
     """
     with float64():
         params = nominal_params()
-        plant = Plant("rigid", params)
+        plant = BuiltinPlant("rigid", params)
         mv = params.vehicle if model_vehicle is None else model_vehicle
         M_fn = jax.jit(lambda q: dyn.mass_matrix(mv, q))
         G_fn = jax.jit(lambda q: dyn.gravity_vector(mv, q))
@@ -133,7 +133,7 @@ def constant_input_trajectories(duration: float = 2.0, h: float = 2.5e-4, seed: 
     """
     params = nominal_params()
     v = params.vehicle
-    plant = Plant("rigid", params)
+    plant = BuiltinPlant("rigid", params)
     q0, qd0 = (jnp.asarray(a[0]) for a in random_states(1, seed, rate_scale=0.2))
     u = jnp.array([1.01 * float(v.m_total) * v.g, 2e-4, -1e-4, 1e-4, 2e-4, -1e-4])
     ctrl = jnp.concatenate([jnp.linalg.solve(actuators.allocation_matrix(params.actuator), u[:4]), u[4:]])
@@ -175,7 +175,7 @@ def check_tendon_at_rest(duration: float = 2.0) -> list[Check]:
     """Tendon plant hanging from a hovering vehicle: tension equals m_p g, stretch < 0.1 % of l_p."""
     params = nominal_params()
     v = params.vehicle
-    plant = Plant("tendon", params)
+    plant = BuiltinPlant("tendon", params)
     u = jnp.array([float(v.m_total) * v.g, 0, 0, 0, 0, 0], jnp.float32)
     n = int(round(duration / params.actuator.dt))
     _, (_, length, qfrc) = _rollout(plant, params, plant.init(params, hover_state(p0=(0, 0, 3))), u, n)
@@ -193,7 +193,7 @@ def check_tendon_slack(duration: float = 0.15, lift: float = 0.3) -> list[Check]
     """A payload lifted ``lift`` m towards the hook falls freely: no cable force, ballistic path."""
     params = nominal_params()
     v = params.vehicle
-    plant = Plant("tendon", params)
+    plant = BuiltinPlant("tendon", params)
     s0 = plant.init(params, hover_state(p0=(0, 0, 3)))
     qpos = s0.data.qpos.at[11].add(lift)
     s0 = s0._replace(data=s0.data.replace(qpos=qpos))
@@ -216,7 +216,7 @@ def check_hover(duration: float = 5.0) -> Check:
     """Hover rotor speeds keep the rigid plant within 1 mm of its start for ``duration``."""
     params = nominal_params()
     v = params.vehicle
-    plant = Plant("rigid", params)
+    plant = BuiltinPlant("rigid", params)
     p0 = np.array([0.0, 0.0, 3.0])
     u = jnp.array([float(v.m_total) * v.g, 0, 0, 0, 0, 0], jnp.float32)
     n = int(round(duration / params.actuator.dt))
@@ -256,7 +256,7 @@ def batched_and_looped(n_steps: int = 300, kind: str = "tendon"):
     mps = np.array([0.10, 0.24, 0.50, 0.10, 0.24, 0.50, 0.30, 0.15])
     lps = np.array([0.50, 1.15, 2.00, 2.00, 0.50, 1.15, 0.80, 1.60])
     base = nominal_params()
-    plant = Plant(kind, base)
+    plant = BuiltinPlant(kind, base)
 
     def params_of(mp, lp):
         return base._replace(vehicle=base.vehicle._replace(mp=mp, lp=lp))

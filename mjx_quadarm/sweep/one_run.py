@@ -24,8 +24,7 @@ from mjx_quadarm.model.kinematics import swing_angle
 from mjx_quadarm.model.limits import L_P_MAX
 from mjx_quadarm.model import limits
 from mjx_quadarm.model.params import nominal_params, scale_vehicle, thrust_bounds
-from mjx_quadarm.plant.mjcf import PlantKind
-from mjx_quadarm.plant.registry import make_plant
+from mjx_quadarm.plant.registry import PLANTS, default_plants, make_plant
 from mjx_quadarm.sysid.pipeline import load_models
 
 RECORD_EVERY = 10  # steps between time-series samples (100 Hz at dt = 1 ms)
@@ -43,7 +42,9 @@ def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, pl
     traj.SCENARIOS.get(scenario)
     law_of(controller)
     check_mode(controller, mode)
-    plant = _choice("plant", plant, PlantKind)
+    if plant not in default_plants():
+        why = " (it needs a file: fly it with quadarm sweep)" if plant in PLANTS else ""
+        raise ValueError(f"plant: {plant!r} cannot fly here{why}; choose from {', '.join(default_plants())}")
     for name, val in (("k-coup", k_coup), ("mass", mass), ("length", length)):
         if not np.isfinite(val):
             raise ValueError(f"{name}: must be a finite number, got {val}")
@@ -155,7 +156,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     inputs = {
         "scenario": scenario, "controller": controller, "mode": mode,
         "k_coup": float(k_coup), "m_p": float(mass), "l_p": float(length), "speed": float(sp.speed),
-        "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind.value, "model": model,
+        "accel": float(sp.accel), "seed": int(seed), "plant": plant_kind, "model": model,
         "estimator": estimator, "rls_acceleration": rls_acceleration if estimator == "rls" else "",
         "n_steps": int(n_active), "horizon_s": float(window[1]),
     }
@@ -168,7 +169,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         write_parquet_atomic(ts, out / "timeseries.parquet")
         if plot:
             title = (f"{scenario}: {controller}/{mode}, k_coup={k_coup:g}, m_p={mass:g} kg, "
-                     f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind.value} plant — status {row['status']}")
+                     f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind} plant — status {row['status']}")
             plot_run(ts, title, out / "run.png")
     return full, ts
 

@@ -178,7 +178,7 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None
              f"(jax {info['jax_version']}, mjx_quadarm {info['package_version']}, commit {info['git_commit']}, "
              f"{info['date']}).", "",
              "## Training", "",
-             f"- mcg/{ts.mode.value} on the **{ts.plant.value}** plant; {info['n_vehicles']} vehicles "
+             f"- mcg/{ts.mode.value} on the **{ts.plant}** plant; {info['n_vehicles']} vehicles "
              f"({sum(len(t.points) for t in ts.train)} points x {len(ts.seeds)} Monte-Carlo seeds of base seed "
              f"{ts.base_seed}; perturbed parameters, no sensor noise, no gust); {info['n_params']} tuned reals.",
              "- Points: " + "; ".join(f"{t.scenario.value} " + ", ".join(f"({a:g} kg, {b:g} m, {c:g} m/s)"
@@ -208,14 +208,14 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None
         chosen = f"w{info['chosen']}"
         lines += ["## The front", "",
                   "Each weighting tuned from the same start; its gains and Table 4's (k_coup 1) flown on the same "
-                  f"pairs ({spec.plant.value} plant, sensor noise): validation = the training points on their first "
+                  f"pairs ({spec.plant} plant, sensor noise): validation = the training points on their first "
                   f"8 training vehicles (the weighting is chosen there: both means lower, no more domain exits, "
                   f"largest smaller improvement), held-out = the `tuned` rows' points and the sweep's vehicles.",
                   ""] + markdown_lines(front_table(result, held))
         if held is not None:
             plot_front(held, chosen, out / "tuning" / "pareto.png",
                        f"{spec.name}: held-out pairs ({held[held['candidate'] == F.TABLE4].shape[0]}), "
-                       f"{spec.plant.value} plant")
+                       f"{spec.plant} plant")
             h = F.paired(held, F.TABLE4, chosen)
             verdict = ("**The chosen gains dominate Table 4 on the held-out pairs.**" if h.dominates else
                        "**The chosen gains do not dominate Table 4 on the held-out pairs** (see the front: no "
@@ -230,7 +230,7 @@ def write_tuning_report(out: str | Path, spec, result, held: pd.DataFrame | None
         + ".", ""]
     metrics, summ = heldout_metrics(rows)
     lines += ["## Held-out sweep metrics", "",
-              f"Each experiment's rows from the sweep engine ({spec.plant.value} plant, the spec's sensor noise and "
+              f"Each experiment's rows from the sweep engine ({spec.plant} plant, the spec's sensor noise and "
               f"gusts), mean ± 95 % interval over seeds and points.", ""] + markdown_lines(metrics)
     if summ:
         rb, rt, rc, rn, n = summ["rms_error_m"]

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_quadarm.core.callable_module import make_callable
 
 #: On a GPU: the latency floor of one vehicle, then the batch sizes of real work (a tuning fleet,
 #: the paper sweep) up to where the card is full.
@@ -243,14 +242,14 @@ def _cpu_worker(args):
     from mjx_quadarm.control.attitude import desired_rotation, feedforward_rates
     from mjx_quadarm.control.laws import AttitudeFF, default_gains, law_of, make_controller
     from mjx_quadarm.plant.measurement import cable_length, measure
-    from mjx_quadarm.plant.mjcf import PlantKind
+    from mjx_quadarm.plant.mjcf import MJCFKind
     from mjx_quadarm.model.params import nominal_params
-    from mjx_quadarm.plant.mjx_plant import Plant
+    from mjx_quadarm.plant.mjx_plant import BuiltinPlant
     from mjx_quadarm.loop.rollout import initial_q
 
-    kind = PlantKind(plant_name)
+    kind = MJCFKind(plant_name)
     p = nominal_params()
-    plant = Plant(kind, p)
+    plant = BuiltinPlant(kind, p)
     mj_model = plant.mj_model  # the same model and solver settings as the MJX plant
     datas = [mujoco.MjData(mj_model) for _ in range(n)]
     qpos0, qvel0 = (np.asarray(x) for x in plant.q10_to_mj(p, initial_q(), jnp.zeros(10)))
@@ -506,4 +505,3 @@ def plot_bench(df, path):
     plt.close(fig)
 
 
-make_callable(__name__, "mjx_quadarm.bench:bench")  # the Python API's mq.bench(...) (core/callable_module.py)
