@@ -25,6 +25,7 @@ from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine, hosts
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import VARIANTS_DIR, SweepSpec, load, variants_of
 from mjx_quadarm.sweep.store import check_out_for, finished_chunks, lock, spec_hash
 from mjx_quadarm.sysid.pipeline import run_sysid
@@ -45,6 +46,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     out = check_writable(out)  # a bad folder is one SpecError, before the spec is read or anything runs
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
+    spec = load_inputs(spec)  # the files it names, read once here (sweep.loading)
     if spec.variants:
         return _sweep_variants(spec, out, devices, progress, process_index, process_count)
     procs = hosts.processes(process_index, process_count)
@@ -109,6 +111,7 @@ def tune(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, d
     out = check_writable(out)
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
+    spec = load_inputs(spec)
     with lock(out) as out:
         result, res, held = tuner.tune_and_evaluate(spec, out, progress=progress, devices=devices)
         path = write_tuning_report(out, replace(spec, tuned_gains=result.gains), result, held, res.rows)

@@ -90,7 +90,7 @@ def dragged():
 # ---------------------------------------------------------------- conformance
 def _plant(name: str) -> Plant:
     if name == "mjcf":
-        return make_plant("mjcf", config=UserConfig(user=U.load(DATA / "user_vehicle.xml", U.parse_map(MAP))))
+        return make_plant("mjcf", config=UserConfig.of_model(U.load(DATA / "user_vehicle.xml", U.parse_map(MAP))))
     return make_plant(name)
 
 

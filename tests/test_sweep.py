@@ -17,6 +17,7 @@ from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.sweep import engine, spec, store
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.control import laws as C
 
 import row_tolerance
@@ -140,13 +141,15 @@ def test_shipped_specs_expand_to_the_rows_they_imply():
     rows = expand(paper)
     assert len(rows) == spec.n_rows(paper) == expected
     paper_cpu = spec.load(ROOT / "sweeps" / "paper_cpu.toml")  # paper.toml with the committed CPU tuning's gains
-    assert paper_cpu.tune is None and paper_cpu.tuned_gains is not None
+    assert paper_cpu.tune is None and paper_cpu.tuned_gains is None and paper_cpu.gains_path  # parsing reads no file
+    paper_cpu = load_inputs(paper_cpu)  # where a run starts
+    assert paper_cpu.tuned_gains is not None
     cpu_rows = expand(paper_cpu)
     same = [c for c in rows.columns if c != "k_coup"]  # tuned rows carry their gains' k_coup
     pd.testing.assert_frame_equal(cpu_rows[same], rows[same])
     assert replace(paper_cpu, name=paper.name, chunk_size=paper.chunk_size, source="", tune=None, gains_path=None,
-                   tuned_gains=None).normalized() == replace(paper, source="", tune=None).normalized()
-    paper_gpu = spec.load(ROOT / "sweeps" / "paper_gpu.toml")  # paper_cpu's rows in one GPU chunk (results/paper_gpu)
+                   tuned_gains=None, loaded=False).normalized() == replace(paper, source="", tune=None).normalized()
+    paper_gpu = load_inputs(spec.load(ROOT / "sweeps" / "paper_gpu.toml"))  # paper_cpu's rows in one GPU chunk
     assert paper_gpu.chunk_size >= spec.n_rows(paper_cpu)
     assert replace(paper_gpu, name=paper_cpu.name, chunk_size=paper_cpu.chunk_size, source="").normalized() == \
         replace(paper_cpu, source="").normalized()

@@ -16,6 +16,7 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant import user_mjcf as U
 from mjx_quadarm.sweep import program as P
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import load, parse
 
 DATA = Path(__file__).parent / "data"
@@ -136,19 +137,19 @@ def test_a_file_with_cylinders_meshes_and_no_contact_settings_flies_with_contact
     with pytest.raises(NotImplementedError, match="collisions not implemented"):
         mjx.put_model(m)  # what the plant would meet without its own copy
     contype, npair = m.geom_contype.copy(), m.npair
-    plant = UserPlant(UserConfig(user=user))
+    plant = UserPlant(UserConfig.of_model(user))
     assert plant.mj_model.npair == 0 and not plant.mj_model.geom_contype.any()
     assert not plant.mj_model.geom_conaffinity.any() and plant.mj_model is not m
     assert m.npair == npair == 1 and np.array_equal(m.geom_contype, contype) and contype.any()
     assert m.opt.disableflags == 0  # the caller's model is unchanged
     with pytest.raises(ValueError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl' \(cylinder\) with "
                                          r"geom 'leg_mesh' \(mesh\)"):
-        UserPlant(UserConfig(user=user, contacts=True))
+        UserPlant(UserConfig.of_model(user, contacts=True))
     text = toml.read_text().replace('mjcf = "user_vehicle.xml"', 'mjcf = "user_vehicle.xml"\ncontacts = true')
     with pytest.raises(SpecError, match=r"^plant\.contacts: MJX cannot collide geom 'disc_fl'") as e:
-        parse(text, str(toml))
+        load_inputs(parse(text, str(toml)))  # the file is read where the run starts
     assert "\n" not in str(e.value)
-    load(toml)  # contacts off (the default): the spec loads
+    load_inputs(load(toml))  # contacts off (the default): the spec loads
 
 
 @pytest.mark.slow  # one sweep program of the user plant (RK4 on 18 dofs): about 2 min on 2 cores

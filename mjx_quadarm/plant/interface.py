@@ -64,7 +64,8 @@ class PlantConfig:
     """A plant's settings (none here): subclasses add fields, each a setting of that plant alone.
 
     ``from_spec`` reads them from a spec's ``[plant]`` table and ``[sweep]`` table (``SWEEP_KEYS``:
-    the ``[sweep]`` keys this plant reads); a key the plant does not read is one line naming it.
+    the ``[sweep]`` keys this plant reads; data only, no file read); a key the plant does not read
+    is one line naming it. ``load`` reads the files the settings name, where a run starts.
     ``hashed`` is what enters the spec's config hash beside the plant's name."""
 
     SWEEP_KEYS: ClassVar[tuple[str, ...]] = ()
@@ -80,6 +81,16 @@ class PlantConfig:
     def hashed(self) -> dict:
         """The settings that change the rows, as plain JSON types (beside the plant's name)."""
         return {}
+
+    @property
+    def needs_files(self) -> bool:
+        """The config names files that ``load`` reads (parsing a spec reads none)."""
+        return False
+
+    def load(self) -> PlantConfig:
+        """The config with its files read, where a run starts (``sweep.loading``); ``ValueError``
+        naming the field on a bad file. This base has none."""
+        return self
 
     @classmethod
     def of(cls, plant: str, **settings) -> PlantConfig:

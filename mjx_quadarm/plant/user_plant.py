@@ -30,7 +30,7 @@ from the hook along the swing direction, rotor hinges at rest.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import jax
@@ -63,18 +63,18 @@ USER_KEYS = ("mjcf", "contacts", "map")  # the [plant] keys of the mjcf plant
 @dataclass(frozen=True)
 class UserConfig(SolverConfig):
     """The mjcf plant's settings: the solver's (``SolverConfig``; ``None``: the file's), the file
-    (``mjcf``, its SHA-256 hashed into the spec), the loaded and checked model with its map
-    (``user``, ``user_mjcf.load``) and whether contacts act (``contacts``)."""
+    (``mjcf``), its map (``vehicle_map``) and whether contacts act (``contacts``); ``load`` compiles
+    and checks the file (``user``, ``user_mjcf.load``) and hashes it (``sha256``, in the spec's hash)."""
 
     mjcf: str | None = None
-    sha256: str | None = None
+    vehicle_map: user_mjcf.VehicleMap | None = None
     contacts: bool = False
+    sha256: str | None = None
     user: UserModel | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_spec(cls, plant_table: dict, sweep_table: dict, source: str, plant: str) -> UserConfig:
-        """``[plant] mjcf`` (relative to the spec), ``contacts`` and ``[plant.map]``; the file is
-        loaded and checked here (one line naming the field on bad input)."""
+        """``[plant] mjcf`` (relative to the spec), ``contacts`` and ``[plant.map]`` (data only)."""
         for k in plant_table:
             if k not in USER_KEYS:
                 raise SpecError(f"plant.{k}: the mjcf plant's modeling choices are its file's; its [plant] keys "
@@ -88,16 +88,34 @@ class UserConfig(SolverConfig):
         if not isinstance(contacts, bool):
             raise SpecError(f"plant.contacts: must be true or false, got {contacts!r}")
         try:
-            user = user_mjcf.load(path, user_mjcf.parse_map(plant_table.get("map"), "plant.map"))
-            if contacts:
-                user_mjcf.check_contacts(user.mj_model)
+            vehicle_map = user_mjcf.parse_map(plant_table.get("map"), "plant.map")
         except ValueError as e:
             raise SpecError(str(e)) from None
-        return cls(**cls._solver(sweep_table), mjcf=str(path), sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
-                   contacts=contacts, user=user)
+        return cls(**cls._solver(sweep_table), mjcf=str(path), vehicle_map=vehicle_map, contacts=contacts)
+
+    @property
+    def needs_files(self) -> bool:
+        return True
+
+    def load(self) -> UserConfig:
+        """The file compiled and checked against its map (and contacts, when they act), and hashed."""
+        if self.user is not None:
+            return self
+        path = Path(self.mjcf)
+        user = user_mjcf.load(path, self.vehicle_map)
+        if self.contacts:
+            user_mjcf.check_contacts(user.mj_model)
+        return replace(self, sha256=hashlib.sha256(path.read_bytes()).hexdigest(), user=user)
+
+    @classmethod
+    def of_model(cls, user: UserModel, contacts: bool = False, **solver) -> UserConfig:
+        """The config of a model loaded already (``user_mjcf.load``)."""
+        return cls(**solver, vehicle_map=user.vehicle_map, contacts=contacts, user=user)
 
     def hashed(self) -> dict:
-        return {"mjcf": {"sha256": self.sha256, "map": self.user.vehicle_map._asdict(), "contacts": self.contacts}}
+        if self.sha256 is None:
+            raise RuntimeError("plant.mjcf: the file is not read yet (UserConfig.load)")
+        return {"mjcf": {"sha256": self.sha256, "map": self.vehicle_map._asdict(), "contacts": self.contacts}}
 
 
 class UserPlant(MJXPlant):
@@ -107,7 +125,9 @@ class UserPlant(MJXPlant):
 
     def __init__(self, config: UserConfig, nominal: PlantParams | None = None):
         if config.user is None:
-            raise ValueError("plant: the mjcf plant needs a file and its map ([plant] mjcf and [plant.map])")
+            if config.mjcf is None:
+                raise ValueError("plant: the mjcf plant needs a file and its map ([plant] mjcf and [plant.map])")
+            config = config.load()
         self.config = config
         user, contacts, integrator = config.user, config.contacts, config.integrator
         solver_iterations, ls_iterations = config.solver_iterations, config.ls_iterations

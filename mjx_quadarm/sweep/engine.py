@@ -34,6 +34,7 @@ from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.sweep import hosts
 from mjx_quadarm.sweep import program as P
 from mjx_quadarm.sweep.plan import Chunk, plan_chunks
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
 from mjx_quadarm.sweep.store import (check_out_for, chunk_path, finished_chunks, load_rows, provenance,
                                      remove_stale_temporaries, spec_hash, write_chunk)
@@ -60,6 +61,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
     t_start = time.perf_counter()
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
+    spec = load_inputs(spec)  # the files it names, read once where the run starts
     local = jax.local_devices()
     if devices is not None:  # checked before anything is written
         if not 1 <= devices <= len(local):

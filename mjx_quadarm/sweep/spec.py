@@ -36,9 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from mjx_quadarm.control.estimation import ACCELERATIONS
-from mjx_quadarm.control.gains_file import read_gains
 from mjx_quadarm.sweep import deadlines
-from mjx_quadarm.control.laws import SwingMode, VARIANTS, controller_names, law_of
+from mjx_quadarm.control.laws import MCGGains, SwingMode, VARIANTS, controller_names, law_of
 from mjx_quadarm.core import spec_fields as F
 from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.spec_fields import read_spec_text
@@ -51,7 +50,7 @@ from mjx_quadarm.plant.options import PlantOptions
 from mjx_quadarm.plant.registry import PLANTS
 from mjx_quadarm.sweep import design, tune_spec
 from mjx_quadarm.sweep.tune_spec import TuneSpec
-from mjx_quadarm.sysid.pipeline import load_models
+from mjx_quadarm.sysid.pipeline import IdentifiedModels
 
 ESTIMATORS = ("none", "rls")
 VARIANTS_DIR = "variants"  # a spec with [variants] sweeps each into OUT/variants/<name>
@@ -96,9 +95,10 @@ class SweepSpec:
     source: str = field(default="", compare=False)
     tune: TuneSpec | None = None  # a [tune] section: tune first, then sweep (controller variant ``tuned``)
     gains_path: str | None = None  # sweep.gains: a gains TOML for ``tuned`` rows (instead of [tune])
-    tuned_gains: object = field(default=None, compare=False)  # MCGGains of ``tuned`` rows, once known
+    # what the run reads from disk where it starts (``sweep.loading.load_inputs``; ``parse`` reads no file):
+    tuned_gains: MCGGains | None = field(default=None, compare=False)  # of ``tuned`` rows, once known
     sysid_path: str | None = None  # sweep.sysid: a quadarm sysid folder (identified / hybrid models)
-    sysid_models: object = field(default=None, compare=False)  # sysid.IdentifiedModels
+    sysid_models: IdentifiedModels | None = field(default=None, compare=False)
     # [sensitivity]: derivatives at one design point after the sweep (``tune.sensitivity``); they do
     # not change the rows, so they stay out of the config hash
     sensitivity: design.SensitivityPoint | None = field(default=None, compare=False)
@@ -108,6 +108,12 @@ class SweepSpec:
     # (``sweep.program.resolve_batching``: the element form on a GPU for plant "model", ``jax.vmap``
     # otherwise), "vmap" or "soa"; rows agree to float rounding (docs/performance.md)
     batching: str = "auto"
+    loaded: bool = field(default=False, compare=False)  # the files above are read (``sweep.loading``)
+
+    @property
+    def needs_files(self) -> bool:
+        """The spec names files a run reads where it starts (gains, a sysid folder, the plant's)."""
+        return bool(self.gains_path or self.sysid_path or self.plant_config.needs_files)
 
     @property
     def has_tuned(self) -> bool:
@@ -127,7 +133,10 @@ class SweepSpec:
         return any(e.design_keys for e in self.experiments)
 
     def normalized(self) -> dict:
-        """Everything that determines the results, as plain JSON types (hashed into ``config_hash``)."""
+        """Everything that determines the results, as plain JSON types (hashed into ``config_hash``);
+        of a spec whose files are read (``sweep.loading.load_inputs``) when it names any."""
+        if self.needs_files and not self.loaded:
+            raise RuntimeError("spec: its files are not read yet (sweep.loading.load_inputs)")
         return {
             # the solver keys stay where they were (so a folder's hash holds), the plant's other settings
             # follow the experiments (PlantConfig.hashed)
@@ -265,38 +274,21 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
                       acc, designs, design_keys, ki_pos, corners)
 
 
-def _sysid_models(sw: dict, source: str, experiments, base_seed: int, pert):
-    """``sweep.sysid``: the identified models, checked against the sweep's Monte-Carlo vehicles."""
+def _sysid_path(sw: dict, source: str, experiments) -> str | None:
+    """``sweep.sysid``: the path of a quadarm sysid folder (read by ``sweep.loading``), required by
+    experiments whose controllers use an identified model."""
     users = [e for e in experiments if e.model != "nominal"]
     if "sysid" not in sw:
         if users:
             raise SpecError(f"experiment.{users[0].name}.model: {users[0].model!r} needs sweep.sysid (a quadarm sysid "
                             f"folder)")
-        return None, None
+        return None
     if not isinstance(sw["sysid"], str):
         raise SpecError(f"sweep.sysid: must be the path of a quadarm sysid folder, got {sw['sysid']!r}")
     folder = Path(sw["sysid"])
     if not folder.is_absolute() and source != "<string>":
         folder = Path(source).parent / folder
-    try:
-        models = load_models(folder)
-    except ValueError as e:
-        raise SpecError(str(e).replace("sysid:", "sweep.sysid:", 1)) from None
-    if models.base_seed != base_seed or not np.allclose(models.perturbation, tuple(pert)):
-        raise SpecError(f"sweep.sysid: {folder} identified the vehicles of base seed {models.base_seed} and "
-                        f"perturbation {models.perturbation}; this sweep draws base seed {base_seed}, {tuple(pert)}")
-    have = {s for s, _ in models.factors}
-    for e in users:
-        missing = sorted(set(e.seeds) - have)
-        if missing:
-            raise SpecError(f"experiment.{e.name}.seeds: seed {missing[0]} was not identified in {folder} "
-                            f"(it has {sorted(have)})")
-        for seed in e.seeds:
-            try:
-                models.model_factors(seed, e.model)
-            except ValueError as err:
-                raise SpecError(f"experiment.{e.name}.model: {err}") from None
-    return str(folder), models
+    return str(folder)
 
 
 def parse(text: str, source: str = "<string>") -> SweepSpec:
@@ -367,7 +359,7 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         experiments.append(_experiment({**t, "name": name}, path, seeds, default_acc))
     base_seed = F.base_seed(sw.get("base_seed", 0), "sweep.base_seed")
     tune = tune_spec.parse(doc["tune"], base_seed) if "tune" in doc else None
-    gains_path, tuned_gains = None, None
+    gains_path = None
     if "gains" in sw:
         if tune is not None:
             raise SpecError("sweep.gains: give either a gains file or a [tune] section, not both")
@@ -376,18 +368,14 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         gp = Path(sw["gains"])
         if not gp.is_absolute() and source != "<string>":
             gp = Path(source).parent / gp
-        try:
-            tuned_gains, _ = read_gains(gp, "sweep.gains")
-        except ValueError as e:
-            raise SpecError(str(e)) from None
         gains_path = str(gp)
-    sysid_path, sysid_models = _sysid_models(sw, source, experiments, base_seed, pert)
+    sysid_path = _sysid_path(sw, source, experiments)
     plant_config, variants = _plant_config(doc, plant, sw, source)
     name = sw.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise SpecError(f"sweep.name: must be a non-empty string, got {name!r}")
     spec = SweepSpec(name, plant, base_seed, chunk, budget, plant_config, pert, noise, gust,
-                     tuple(experiments), text, tune, gains_path, tuned_gains, sysid_path, sysid_models,
+                     tuple(experiments), text, tune, gains_path, None, sysid_path, None,
                      design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,
                      variants=variants, batching=batching)
     if spec.has_tuned and tune is None and gains_path is None:

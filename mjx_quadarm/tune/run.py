@@ -52,6 +52,7 @@ from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep import engine
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
 from mjx_quadarm.sweep.store import check_out_for
 from mjx_quadarm.tune import front as F
@@ -345,6 +346,7 @@ def tune_and_evaluate(spec: SweepSpec | str | Path, out: str | Path, progress: b
     """
     if not isinstance(spec, SweepSpec):
         spec = load(spec)
+    spec = load_inputs(spec)
     if spec.tune is None:
         raise SpecError("tune: the spec has no [tune] section (see sweeps/tune.toml)")
     if not spec.has_tuned:
