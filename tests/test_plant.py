@@ -11,7 +11,7 @@ from mjx_quadarm.loop import closed_loop as L
 from mjx_quadarm.loop import scenarios as traj
 from mjx_quadarm.checks import validation as V
 from mjx_quadarm.plant.measurement import payload_position
-from mjx_quadarm.plant.mjcf import MJCFKind, build_mjcf, example_path
+from mjx_quadarm.plant.mjcf import MJCFKind, build_mjcf, compile_model, example_path
 from mjx_quadarm.model.params import PlantParams, nominal_params
 from mjx_quadarm.plant.mjx_plant import TENDON_SOLVER, BuiltinPlant
 from mjx_quadarm.sweep.program import row_inputs
@@ -50,13 +50,23 @@ def test_batched_equals_looped():
 
 
 def test_example_models_are_current_and_compile():
+    """The checked-in examples are MuJoCo's own text of the plants' specs (``mjcf.build_spec``,
+    written by ``MjSpec.to_xml`` to six significant digits) and compile to the plants' models to
+    those digits."""
     p = nominal_params()
     for kind in MJCFKind:
         path = example_path(kind)
-        assert path.read_text() == build_mjcf(kind, p.vehicle, p.actuator), f"regenerate {path}: python -m mjx_quadarm.mjcf"
+        assert path.read_text() == build_mjcf(kind, p.vehicle, p.actuator), \
+            f"regenerate {path}: python -m mjx_quadarm.plant.mjcf"
         m = mujoco.MjModel.from_xml_path(str(path))
         assert m.nu == 6
         assert m.ntendon == (1 if kind is MJCFKind.TENDON else 0)
+        ref = compile_model(kind, p.vehicle, p.actuator)
+        for name in ("body_mass", "body_inertia", "body_pos", "body_ipos", "site_pos", "jnt_range", "actuator_gear",
+                     "actuator_ctrlrange", "tendon_range", "dof_armature"):
+            np.testing.assert_allclose(getattr(m, name), getattr(ref, name), rtol=1e-5, atol=1e-9, err_msg=name)
+        assert (m.opt.integrator, m.opt.timestep, m.opt.disableflags) == \
+            (ref.opt.integrator, ref.opt.timestep, ref.opt.disableflags)
 
 
 @pytest.mark.slow  # two sweep programs of 24 rows, 10 s each: about 4 min on 2 cores

@@ -1,4 +1,9 @@
-"""MJCF models of the two plants of SPEC section 3, built from the parameter pytrees.
+"""MJCF models of the two plants of SPEC section 3, built from the parameter pytrees as a
+``mujoco.MjSpec`` (``build_spec``: MuJoCo's model editing API, models as data), compiled by
+``compile_model``; ``build_mjcf`` is MuJoCo's own MJCF text of the spec (six significant digits:
+for reading and the viewer; the checked-in ``models/`` are that text at the nominal parameters).
+Values enter the spec rounded to 12 significant digits, as the MJCF text of the earlier builder
+printed them, so the compiled models equal its models field by field.
 
 - ``tendon`` (default, the paper's): the payload is a free body; the cable is a spatial tendon
   from the hook site to the payload site, limited to ``[0, l_p]``, so it can go slack.
@@ -46,10 +51,6 @@ class MJCFKind(str, Enum):
     RIGID = "rigid"
 
 
-def _vec(a) -> str:
-    return " ".join(f"{float(x):.12g}" for x in np.ravel(a))
-
-
 def payload_sphere_inertia(mp) -> float:
     """Inertia of the tendon plant's payload sphere of mass ``mp`` [kg m^2]."""
     return 0.4 * mp * PAYLOAD_RADIUS**2
@@ -74,10 +75,20 @@ def default_integrator(kind: MJCFKind | str) -> str:
     return "RK4" if MJCFKind(kind) is MJCFKind.RIGID else "Euler"
 
 
-def build_mjcf(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
-               integrator: str | None = None, options: PlantOptions | None = None) -> str:
-    """MJCF text of one plant, with ``vehicle`` and ``act`` parameters baked in, and the tendon
-    plant's modeling choices ``options`` (``plant.options``; default options: the same text).
+def _r(x) -> float:
+    """A value as the model carries it: rounded to 12 significant digits (what the MJCF text of
+    ``build_mjcf`` prints and MuJoCo reads back), so the spec and its text compile alike."""
+    return float(f"{float(x):.12g}")
+
+
+def _rs(xs) -> list:
+    return [_r(x) for x in np.ravel(xs)]
+
+
+def build_spec(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
+               integrator: str | None = None, options: PlantOptions | None = None) -> mujoco.MjSpec:
+    """The ``mujoco.MjSpec`` of one plant, with ``vehicle`` and ``act`` parameters baked in, and the
+    tendon plant's modeling choices ``options`` (``plant.options``; default options: the default plant).
 
     The start configuration is hover at the origin with the arm and cable vertical.
     """
@@ -95,105 +106,104 @@ def build_mjcf(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams
     c = act.km / act.kf
     t_max = act.kf * act.omega_max**2 * (1 + 1e-9)  # the mixer's bound; viewer sliders use it
     t_j = float(act.tau_joint_max)
-    rotors = "\n".join(
-        f'      <site name="rotor{i}" pos="{_vec([d * x, d * y, 0])}" size="0.06 0.005" type="cylinder" rgba=".2 .2 .8 .5"/>'
-        for i, (x, y) in enumerate(ROTOR_XY)
-    )
-    rotor_act = "\n".join(
-        f'    <motor name="rotor{i}" site="rotor{i}" gear="0 0 1 0 0 {ROTOR_SPIN[i] * c:.12g}" ctrlrange="0 {t_max:.12g}"/>'
-        for i in range(4)
-    )
     l1, l2, lp = float(v.l1), float(v.l2), float(v.lp)
-    air = (f' density="{float(opts.air_density):.12g}" viscosity="{float(opts.air_viscosity):.12g}"'
-           if opts.air else "")
-    mount = _vec(opts.arm_mount)
+    G, J = mujoco.mjtGeom, mujoco.mjtJoint
+
+    s = mujoco.MjSpec()
+    s.modelname = f"quadarm_{kind.value}"
+    s.compiler.degree = False
+    s.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    s.compiler.autolimits = True
+    s.option.timestep = _r(act.dt)
+    s.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+    s.option.gravity = [0.0, 0.0, _r(-float(v.g))]
+    if opts.air:
+        s.option.density, s.option.viscosity = _r(opts.air_density), _r(opts.air_viscosity)
+    s.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    s.default.geom.contype = s.default.geom.conaffinity = 0
+    s.visual.global_.offwidth, s.visual.global_.offheight = 1280, 960
+    s.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+
+    def inertial(body, ipos, mass, diag):
+        body.explicitinertial = True
+        body.ipos, body.mass, body.inertia = _rs(ipos), _r(mass), _rs(diag)
+
+    def capsule(body, fromto, radius, rgba):
+        body.add_geom(type=G.mjGEOM_CAPSULE, fromto=_rs(fromto), size=[radius, 0, 0], rgba=rgba)
+
+    uav = s.worldbody.add_body(name="uav", pos=[0, 0, 0])
+    uav.add_freejoint(name="uav_free")
+    inertial(uav, [0, 0, 0], v.m0, v.I0)
+    uav.add_geom(type=G.mjGEOM_BOX, size=[0.08, 0.08, 0.02], rgba=[.3, .3, .3, 1])
+    capsule(uav, [-d, -d, 0, d, d, 0], 0.008, [.3, .3, .3, 1])
+    capsule(uav, [-d, d, 0, d, -d, 0], 0.008, [.3, .3, .3, 1])
+    for i, (x, y) in enumerate(ROTOR_XY):
+        uav.add_site(name=f"rotor{i}", pos=_rs([d * x, d * y, 0]), size=[0.06, 0.005, 0.005], type=G.mjGEOM_CYLINDER,
+                     rgba=[.2, .2, .8, .5])
+    link1 = uav.add_body(name="link1", pos=_rs(opts.arm_mount))
+    link1.add_joint(name="alpha1", type=J.mjJNT_HINGE, axis=[0, 0, 1])
+    inertial(link1, [0, 0, -l1 / 2], v.m1, v.I1)
+    capsule(link1, [0, 0, 0, 0, 0, -l1], 0.01, [.1, .6, .1, 1])
+    link2 = link1.add_body(name="link2", pos=[0, 0, _r(-l1)])
+    a2 = link2.add_joint(name="alpha2", type=J.mjJNT_HINGE, axis=[0, 1, 0])
+    inertial(link2, [0, 0, -l2 / 2], v.m2, v.I2)
+    capsule(link2, [0, 0, 0, 0, 0, -l2], 0.008, [.1, .8, .4, 1])
+    link2.add_site(name="hook", pos=[0, 0, _r(-l2)], size=[0.008, 0.005, 0.005])
     if kind is MJCFKind.RIGID:
-        a2_range = 'limited="false"'
-        payload_in_arm = f"""
-          <body name="payload" pos="0 0 {-l2:.12g}">
-            <joint name="swing_y" type="hinge" axis="0 1 0"/>
-            <joint name="swing_x" type="hinge" axis="1 0 0"/>
-            <inertial pos="0 0 {-lp:.12g}" mass="{float(v.mp):.12g}" diaginertia="{_vec([POINT_PAYLOAD_INERTIA] * 3)}"/>
-            <geom type="capsule" fromto="0 0 0 0 0 {-lp:.12g}" size="0.003" rgba=".8 .1 .1 1"/>
-            <geom type="sphere" pos="0 0 {-lp:.12g}" size="{PAYLOAD_RADIUS}" rgba=".9 .6 .1 1"/>
-            <site name="payload" pos="0 0 {-lp:.12g}" size="0.01"/>
-          </body>"""
-        payload_free = ""
-        tendon = ""
+        a2.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        pay = link2.add_body(name="payload", pos=[0, 0, _r(-l2)])
+        pay.add_joint(name="swing_y", type=J.mjJNT_HINGE, axis=[0, 1, 0])
+        pay.add_joint(name="swing_x", type=J.mjJNT_HINGE, axis=[1, 0, 0])
+        inertial(pay, [0, 0, -lp], v.mp, [POINT_PAYLOAD_INERTIA] * 3)
+        capsule(pay, [0, 0, 0, 0, 0, -lp], 0.003, [.8, .1, .1, 1])
+        pay.add_geom(type=G.mjGEOM_SPHERE, pos=[0, 0, _r(-lp)], size=[PAYLOAD_RADIUS, 0, 0], rgba=[.9, .6, .1, 1])
+        pay.add_site(name="payload", pos=[0, 0, _r(-lp)], size=[0.01, 0.005, 0.005])
     else:
-        a2_range = f'limited="true" range="{-float(act.alpha2_max):.12g} {float(act.alpha2_max):.12g}"'
-        payload_in_arm = ""
+        a2.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a2.range = [_r(-float(act.alpha2_max)), _r(float(act.alpha2_max))]
         ip = payload_inertia(float(v.mp), opts)
         attach = opts.attach_offset
         mx, my, mz = (float(x) for x in opts.arm_mount)
+        pay = s.worldbody.add_body(name="payload", pos=_rs([mx, my, mz - (l1 + l2 + lp) - attach]))
+        pay.add_freejoint(name="payload_free")
+        inertial(pay, [0, 0, 0], v.mp, [ip] * 3)
         if opts.payload == "box":
-            shape = f'type="box" size="{_vec([opts.payload_size / 2] * 3)}"'
+            pay.add_geom(type=G.mjGEOM_BOX, size=_rs([opts.payload_size / 2] * 3), rgba=[.9, .6, .1, 1])
         else:
-            shape = f'type="sphere" size="{PAYLOAD_RADIUS}"'
-        payload_free = f"""
-    <body name="payload" pos="{_vec([mx, my, mz - (l1 + l2 + lp) - attach])}">
-      <freejoint name="payload_free"/>
-      <inertial pos="0 0 0" mass="{float(v.mp):.12g}" diaginertia="{_vec([ip] * 3)}"/>
-      <geom {shape} rgba=".9 .6 .1 1"/>
-      <site name="payload" pos="0 0 {attach:.12g}" size="0.01"/>
-    </body>"""
+            pay.add_geom(type=G.mjGEOM_SPHERE, size=[PAYLOAD_RADIUS, 0, 0], rgba=[.9, .6, .1, 1])
+        pay.add_site(name="payload", pos=[0, 0, _r(attach)], size=[0.01, 0.005, 0.005])
+        cable = s.add_tendon(name="cable", width=0.003, rgba=[.8, .1, .1, 1])
         if opts.cable == "spring":  # MuJoCo's pull-only cable: a spring beyond l_p, nothing below
-            cable = (f'stiffness="{float(opts.cable_stiffness):.12g}" damping="{float(opts.cable_damping):.12g}" '
-                     f'springlength="0 {lp:.12g}" width="0.003" rgba=".8 .1 .1 1"')
+            cable.stiffness = [_r(opts.cable_stiffness), *list(cable.stiffness)[1:]]
+            cable.damping = [_r(opts.cable_damping), *list(cable.damping)[1:]]
+            cable.springlength = [0.0, _r(lp)]
         else:
-            cable = (f'limited="true" range="0 {lp:.12g}" width="0.003" rgba=".8 .1 .1 1"\n'
-                     f'             solreflimit="{_vec(CABLE_SOLREF)}" solimplimit="{_vec(CABLE_SOLIMP)}"')
-        tendon = f"""
-  <tendon>
-    <spatial name="cable" {cable}>
-      <site site="hook"/>
-      <site site="payload"/>
-    </spatial>
-  </tendon>"""
-    return f"""<mujoco model="quadarm_{kind.value}">
-  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="{float(act.dt):.12g}" integrator="{integrator}" gravity="0 0 {-float(v.g):.12g}"{air}>
-    <flag contact="disable"/>
-  </option>
-  <default>
-    <geom contype="0" conaffinity="0"/>
-  </default>
-  <visual><global offwidth="1280" offheight="960"/></visual>
-  <worldbody>
-    <light pos="0 0 6" dir="0 0 -1" directional="true"/>
-    <body name="uav" pos="0 0 0">
-      <freejoint name="uav_free"/>
-      <inertial pos="0 0 0" mass="{float(v.m0):.12g}" diaginertia="{_vec(v.I0)}"/>
-      <geom type="box" size="0.08 0.08 0.02" rgba=".3 .3 .3 1"/>
-      <geom type="capsule" fromto="{_vec([-d, -d, 0, d, d, 0])}" size="0.008" rgba=".3 .3 .3 1"/>
-      <geom type="capsule" fromto="{_vec([-d, d, 0, d, -d, 0])}" size="0.008" rgba=".3 .3 .3 1"/>
-{rotors}
-      <body name="link1" pos="{mount}">
-        <joint name="alpha1" type="hinge" axis="0 0 1"/>
-        <inertial pos="0 0 {-l1 / 2:.12g}" mass="{float(v.m1):.12g}" diaginertia="{_vec(v.I1)}"/>
-        <geom type="capsule" fromto="0 0 0 0 0 {-l1:.12g}" size="0.01" rgba=".1 .6 .1 1"/>
-        <body name="link2" pos="0 0 {-l1:.12g}">
-          <joint name="alpha2" type="hinge" axis="0 1 0" {a2_range}/>
-          <inertial pos="0 0 {-l2 / 2:.12g}" mass="{float(v.m2):.12g}" diaginertia="{_vec(v.I2)}"/>
-          <geom type="capsule" fromto="0 0 0 0 0 {-l2:.12g}" size="0.008" rgba=".1 .8 .4 1"/>
-          <site name="hook" pos="0 0 {-l2:.12g}" size="0.008"/>{payload_in_arm}
-        </body>
-      </body>
-    </body>{payload_free}
-  </worldbody>{tendon}
-  <actuator>
-{rotor_act}
-    <motor name="tau_a1" joint="alpha1" gear="1" ctrlrange="{-t_j:.12g} {t_j:.12g}"/>
-    <motor name="tau_a2" joint="alpha2" gear="1" ctrlrange="{-t_j:.12g} {t_j:.12g}"/>
-  </actuator>
-</mujoco>
-"""
+            cable.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+            cable.range = [0.0, _r(lp)]
+            cable.solref_limit, cable.solimp_limit = list(CABLE_SOLREF), list(CABLE_SOLIMP)
+        cable.wrap_site("hook")
+        cable.wrap_site("payload")
+    for i in range(4):
+        rotor = s.add_actuator(name=f"rotor{i}", target=f"rotor{i}", trntype=mujoco.mjtTrn.mjTRN_SITE,
+                               gear=[0, 0, 1, 0, 0, _r(ROTOR_SPIN[i] * c)], ctrlrange=[0.0, _r(t_max)])
+        rotor.set_to_motor()
+    for name, joint in (("tau_a1", "alpha1"), ("tau_a2", "alpha2")):
+        arm = s.add_actuator(name=name, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT, gear=[1, 0, 0, 0, 0, 0],
+                             ctrlrange=[_r(-t_j), _r(t_j)])
+        arm.set_to_motor()
+    return s
+
+
+def build_mjcf(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
+               integrator: str | None = None, options: PlantOptions | None = None) -> str:
+    """MJCF text of one plant (``build_spec``'s, as MuJoCo writes it)."""
+    return build_spec(kind, vehicle, act, integrator, options).to_xml()
 
 
 def compile_model(kind: MJCFKind | str, vehicle: VehicleParams, act: ActuatorParams,
                   integrator: str | None = None, options: PlantOptions | None = None):
     """Compiled ``mujoco.MjModel`` of a plant (MuJoCo C side)."""
-    return mujoco.MjModel.from_xml_string(build_mjcf(kind, vehicle, act, integrator, options))
+    return build_spec(kind, vehicle, act, integrator, options).compile()
 
 
 def example_path(kind: MJCFKind | str):

@@ -1,51 +1,58 @@
 <mujoco model="quadarm_rigid">
-  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
+  <compiler angle="radian" inertiafromgeom="false"/>
+
+  <option timestep="0.001" integrator="RK4">
     <flag contact="disable"/>
   </option>
+
+  <visual>
+    <global offwidth="1280" offheight="960"/>
+  </visual>
+
   <default>
     <geom contype="0" conaffinity="0"/>
   </default>
-  <visual><global offwidth="1280" offheight="960"/></visual>
+
   <worldbody>
-    <light pos="0 0 6" dir="0 0 -1" directional="true"/>
-    <body name="uav" pos="0 0 0">
-      <freejoint name="uav_free"/>
+    <light pos="0 0 6" type="directional"/>
+    <body name="uav">
       <inertial pos="0 0 0" mass="1.436" diaginertia="0.02054 0.0105 0.01039"/>
-      <geom type="box" size="0.08 0.08 0.02" rgba=".3 .3 .3 1"/>
-      <geom type="capsule" fromto="-0.159099025767 -0.159099025767 0 0.159099025767 0.159099025767 0" size="0.008" rgba=".3 .3 .3 1"/>
-      <geom type="capsule" fromto="-0.159099025767 0.159099025767 0 0.159099025767 -0.159099025767 0" size="0.008" rgba=".3 .3 .3 1"/>
-      <site name="rotor0" pos="0.159099025767 0.159099025767 0" size="0.06 0.005" type="cylinder" rgba=".2 .2 .8 .5"/>
-      <site name="rotor1" pos="-0.159099025767 0.159099025767 0" size="0.06 0.005" type="cylinder" rgba=".2 .2 .8 .5"/>
-      <site name="rotor2" pos="-0.159099025767 -0.159099025767 0" size="0.06 0.005" type="cylinder" rgba=".2 .2 .8 .5"/>
-      <site name="rotor3" pos="0.159099025767 -0.159099025767 0" size="0.06 0.005" type="cylinder" rgba=".2 .2 .8 .5"/>
-      <body name="link1" pos="0 0 0">
-        <joint name="alpha1" type="hinge" axis="0 0 1"/>
+      <joint name="uav_free" type="free"/>
+      <geom size="0.08 0.08 0.02" type="box" rgba="0.3 0.3 0.3 1"/>
+      <geom size="0.008 0.225" quat="0.707107 0.5 -0.5 0" type="capsule" rgba="0.3 0.3 0.3 1"/>
+      <geom size="0.008 0.225" quat="0.707107 -0.5 -0.5 0" type="capsule" rgba="0.3 0.3 0.3 1"/>
+      <site name="rotor0" size="0.06 0.005" pos="0.159099 0.159099 0" type="cylinder" rgba="0.2 0.2 0.8 0.5"/>
+      <site name="rotor1" size="0.06 0.005" pos="-0.159099 0.159099 0" type="cylinder" rgba="0.2 0.2 0.8 0.5"/>
+      <site name="rotor2" size="0.06 0.005" pos="-0.159099 -0.159099 0" type="cylinder" rgba="0.2 0.2 0.8 0.5"/>
+      <site name="rotor3" size="0.06 0.005" pos="0.159099 -0.159099 0" type="cylinder" rgba="0.2 0.2 0.8 0.5"/>
+      <body name="link1">
         <inertial pos="0 0 -0.0274" mass="0.118" diaginertia="0.0001843 0.0001525 5.15e-05"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.0548" size="0.01" rgba=".1 .6 .1 1"/>
+        <joint name="alpha1"/>
+        <geom size="0.01 0.0274" pos="0 0 -0.0274" type="capsule" rgba="0.1 0.6 0.1 1"/>
         <body name="link2" pos="0 0 -0.0548">
-          <joint name="alpha2" type="hinge" axis="0 1 0" limited="false"/>
           <inertial pos="0 0 -0.02945" mass="0.225" diaginertia="0.0002465 0.0001763 0.000109"/>
-          <geom type="capsule" fromto="0 0 0 0 0 -0.0589" size="0.008" rgba=".1 .8 .4 1"/>
-          <site name="hook" pos="0 0 -0.0589" size="0.008"/>
+          <joint name="alpha2" axis="0 1 0" limited="false"/>
+          <geom size="0.008 0.02945" pos="0 0 -0.02945" type="capsule" rgba="0.1 0.8 0.4 1"/>
+          <site name="hook" size="0.008" pos="0 0 -0.0589"/>
           <body name="payload" pos="0 0 -0.0589">
-            <joint name="swing_y" type="hinge" axis="0 1 0"/>
-            <joint name="swing_x" type="hinge" axis="1 0 0"/>
             <inertial pos="0 0 -1.15" mass="0.24" diaginertia="1e-10 1e-10 1e-10"/>
-            <geom type="capsule" fromto="0 0 0 0 0 -1.15" size="0.003" rgba=".8 .1 .1 1"/>
-            <geom type="sphere" pos="0 0 -1.15" size="0.03" rgba=".9 .6 .1 1"/>
-            <site name="payload" pos="0 0 -1.15" size="0.01"/>
+            <joint name="swing_y" axis="0 1 0"/>
+            <joint name="swing_x" axis="1 0 0"/>
+            <geom size="0.003 0.575" pos="0 0 -0.575" type="capsule" rgba="0.8 0.1 0.1 1"/>
+            <geom size="0.03" pos="0 0 -1.15" rgba="0.9 0.6 0.1 1"/>
+            <site name="payload" size="0.01" pos="0 0 -1.15"/>
           </body>
         </body>
       </body>
     </body>
   </worldbody>
+
   <actuator>
-    <motor name="rotor0" site="rotor0" gear="0 0 1 0 0 0.0175940438871" ctrlrange="0 8.25237229465"/>
-    <motor name="rotor1" site="rotor1" gear="0 0 1 0 0 -0.0175940438871" ctrlrange="0 8.25237229465"/>
-    <motor name="rotor2" site="rotor2" gear="0 0 1 0 0 0.0175940438871" ctrlrange="0 8.25237229465"/>
-    <motor name="rotor3" site="rotor3" gear="0 0 1 0 0 -0.0175940438871" ctrlrange="0 8.25237229465"/>
-    <motor name="tau_a1" joint="alpha1" gear="1" ctrlrange="-0.2 0.2"/>
-    <motor name="tau_a2" joint="alpha2" gear="1" ctrlrange="-0.2 0.2"/>
+    <general name="rotor0" site="rotor0" ctrlrange="0 8.25237" gear="0 0 1 0 0 0.017594"/>
+    <general name="rotor1" site="rotor1" ctrlrange="0 8.25237" gear="0 0 1 0 0 -0.017594"/>
+    <general name="rotor2" site="rotor2" ctrlrange="0 8.25237" gear="0 0 1 0 0 0.017594"/>
+    <general name="rotor3" site="rotor3" ctrlrange="0 8.25237" gear="0 0 1 0 0 -0.017594"/>
+    <general name="tau_a1" joint="alpha1" ctrlrange="-0.2 0.2"/>
+    <general name="tau_a2" joint="alpha2" ctrlrange="-0.2 0.2"/>
   </actuator>
 </mujoco>
