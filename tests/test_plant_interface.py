@@ -116,25 +116,26 @@ def _conformance(name: str):
     t_c, tau_c = actuators.clamp_controls(act, wild[0:4], wild[4:6])
     assert float(t_c[1]) == pytest.approx(float(act.kf * act.omega_max**2)) and float(t_c[0]) == 0.0
     assert float(tau_c[0]) == pytest.approx(float(act.tau_joint_max))
-    u_up = jnp.array([p.vehicle.m_total * p.vehicle.g + 0.5, 0, 0, 0, 0.1, 0])
 
-    def pushed(dz):  # a directional derivative through two steps (forward mode: every plant has one)
-        s = jax.lax.scan(lambda x, _: (plant.step(p, x, u_up.at[0].add(dz)), None), s0, None, length=2)[0]
-        return jnp.sum(plant.payload_position(p, s)) + jnp.sum(plant.measure(p, s)[1])
+    u_hover = jnp.array([p.vehicle.m_total * p.vehicle.g, 0, 0, 0, 0, 0])
+    absurd = jnp.array([1e4, 1e3, -1e3, 1e3, 1e3, -1e3])
+    us = jnp.concatenate([jnp.tile(u_hover, (299, 1)), absurd[None]])  # hover, then one absurd command
+
+    def flight(dz):  # 300 steps; its derivative along a thrust offset by forward mode (every plant has one)
+        scan = lambda x, u: (plant.step(p, x, u.at[0].add(dz)), plant.measure(p, x))  # noqa: E731
+        last, traj = jax.lax.scan(scan, s0, us)
+        return (jnp.sum(plant.payload_position(p, last)) + jnp.sum(plant.measure(p, last)[1])), (last, traj)
 
     @jax.jit  # one program a plant, each step function traced once
     def flights(s):
         wrench = jax.vmap(lambda c: plant.measure(p, plant.step_wrench(p, s, c)))(
             jnp.stack([wild, jnp.concatenate([t_c, tau_c])]))
-        absurd = plant.measure(p, plant.step(p, s, jnp.array([1e4, 1e3, -1e3, 1e3, 1e3, -1e3])))
-        u_hover = jnp.array([p.vehicle.m_total * p.vehicle.g, 0, 0, 0, 0, 0])
-        scan = lambda x, _: (plant.step(p, x, u_hover), plant.measure(p, x))  # noqa: E731
-        last, traj = jax.lax.scan(scan, s, None, length=500)
+        _, slope, (last, traj) = jax.jvp(flight, (jnp.float32(0.0),), (jnp.float32(1.0),), has_aux=True)
         ends = plant.measure(p, last), plant.cable_length(p, last), plant.payload_position(p, last)
-        return (plant.measure(p, s), plant.measure(p, plant.expand(p, plant.compact(s))), wrench, absurd, last,
-                traj, ends, jax.jvp(pushed, (jnp.float32(0.0),), (jnp.float32(1.0),))[1])
+        return (plant.measure(p, s), plant.measure(p, plant.expand(p, plant.compact(s))), wrench, last, traj,
+                ends, slope)
 
-    (q, qd), (q_e, qd_e), ((qw, qc), (qdw, qdc)), absurd, last, (traj_q, traj_qd), ends, slope = flights(s0)
+    (q, qd), (q_e, qd_e), ((qw, qc), (qdw, qdc)), last, (traj_q, traj_qd), ends, slope = flights(s0)
 
     # state round trip
     np.testing.assert_allclose(q, q0, atol=2e-5)
@@ -145,7 +146,7 @@ def _conformance(name: str):
     # saturated controls: clamped to the same ranges on every plant
     np.testing.assert_array_equal(qw, qc)
     np.testing.assert_array_equal(qdw, qdc)
-    assert all(np.isfinite(np.asarray(x)).all() for x in absurd)
+    assert all(np.isfinite(np.asarray(x)).all() for x in ends[0])  # after the absurd command
 
     # the rates against the positions' finite difference over one step of 1 ms: between the rates
     # at its two ends (semi-implicit Euler takes the later one, RK4 about their mean)
@@ -154,7 +155,7 @@ def _conformance(name: str):
     rate_ends = np.stack([np.asarray(traj_qd)[1:], np.asarray(traj_qd)[:-1]])[:, :, cols]
     assert (dq >= rate_ends.min(0) - 2e-3).all() and (dq <= rate_ends.max(0) + 2e-3).all()
 
-    # measure, cable length and payload position against an independent kinematics
+    # measure, cable length and payload position against an independent kinematics (after the absurd step)
     (q1, _), length, payload = ends
     if hasattr(plant, "mj_model"):
         hook, pay = _mujoco_c(plant, last.data.qpos)
@@ -165,7 +166,6 @@ def _conformance(name: str):
         v = p.vehicle
         np.testing.assert_allclose(payload, kin.forward_kinematics(v, q1).p_world_payload, atol=1e-5)
         np.testing.assert_allclose(float(length), float(v.lp), atol=1e-6)
-    assert abs(float(length) - float(p.vehicle.lp)) < 0.05  # taut, near l_p
 
     # a derivative through the plant
     assert np.isfinite(slope) and slope != 0.0

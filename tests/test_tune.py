@@ -8,6 +8,7 @@ import pytest
 
 from mjx_quadarm import cli
 from mjx_quadarm.control import gains_file
+from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep import engine, spec, store
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.control import laws as C
@@ -155,7 +156,7 @@ def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     gains_file.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
     s2 = spec.load(_write(tmp_path, alone("tuned/coop").replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'),
                           "s2.toml"))
-    assert store.spec_hash(s2) != store.spec_hash(s)  # the gains are part of the config
+    assert store.spec_hash(load_inputs(s2)) != store.spec_hash(load_inputs(s))  # the gains are part of the config
     t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
     assert t2["k_coup"].iloc[0] == pytest.approx(0.4)
     assert t2["rms_error_m"].iloc[0] != t["rms_error_m"].iloc[0]
