@@ -22,7 +22,9 @@ def check_writable(out: str | Path, what: str = "out") -> Path:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f"_write-test.{socket.gethostname()}.{os.getpid()}.tmp"  # hosts may share the folder
         probe.write_text("")
-        probe.unlink()
+        # missing_ok: another process of a multi-process run, starting on the same folder, may have
+        # removed it already with the stale temporaries (the write is what this checks)
+        probe.unlink(missing_ok=True)
     except OSError as e:
         raise SpecError(f"{what}: {out} is not writable ({e.strerror or type(e).__name__})") from None
     return out
