@@ -23,11 +23,11 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine, hosts
-from mjx_quadarm.sweep.plan import plan_chunks
+from mjx_quadarm.sweep.plan import check_out_for, plan_chunks, spec_hash
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import VARIANTS_DIR, SweepSpec, load, variants_of
-from mjx_quadarm.sweep.store import check_out_for, finished_chunks, lock, spec_hash
+from mjx_quadarm.sweep.store import finished_chunks, lock
 from mjx_quadarm.sysid.pipeline import run_sysid
 from mjx_quadarm.sysid.spec import SysidSpec, load_spec
 from mjx_quadarm.tune import run as tuner

@@ -1,7 +1,11 @@
-"""Closed-loop rollouts: no divergence in batches, cable fidelity, gradients, divergence isolation."""
+"""Closed-loop rollouts: no divergence in batches, cable fidelity, divergence isolation.
+
+Gradients through the loop are checked elsewhere, against finite differences: reverse mode on the
+rigid plant (tests/test_design.py), the tuner's window loss on the model plant
+(tests/test_objective.py), and forward mode through every registered plant's step
+(tests/test_plant_interface.py)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -36,7 +40,7 @@ ACCEPTANCE_SPEC = """
 name = "acceptance"
 plant = "tendon"
 seeds = 1
-chunk_size = 128
+chunk_size = 83  # 165 rows in two full chunks (128 padded the second chunk's 37 rows to 128 rollouts)
 [montecarlo]
 sigma_mass = 0.0
 sigma_inertia = 0.0
@@ -74,27 +78,6 @@ def test_acceptance_no_divergence_full(acceptance_rows, controller, mode):
     assert len(r) == 27 + 6 and set(r["experiment"]) == {"figure8", "accel_brake"}
     rows = list(zip(r["m_p"], r["l_p"], r["speed"]))
     _assert_healthy(rows, r.to_dict("records"))
-
-
-@pytest.mark.slow  # 3.5 min on 2 cores; tests/test_objective.py checks the tuner's gradient against finite differences
-def test_gradient_of_metric_wrt_gains_is_finite():
-    """d(sum of squared tracking error and swing angles) / d(gains) through a 1-s rigid-plant rollout.
-
-    Mean squared error and swing over the recorded samples: smooth terms, as tuning will use."""
-    p = nominal_params()
-    plant = BuiltinPlant("rigid", p)
-    roll = make_rollout(plant, "mcg", "coop", "figure8", n_steps=1000, record_every=10)
-    sp = T.ScenarioParams(speed=jnp.float32(1.5), accel=jnp.float32(3.0))
-
-    def loss(g):
-        _, s = roll(p, p.vehicle, g, sp)  # the first second: the figure-8's take-off transition
-        return jnp.mean(jnp.sum((s.q[:, 0:3] - s.p_ref) ** 2, axis=1)) + jnp.mean(s.q[:, 8] ** 2 + s.q[:, 9] ** 2)
-
-    g0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), C.mcg_gains(k_coup=0.5))
-    grads = jax.jit(jax.grad(loss))(g0)
-    flat = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(grads)])
-    assert np.all(np.isfinite(flat))
-    assert np.any(flat != 0)
 
 
 def test_forced_divergence_is_marked_and_isolated(tendon_plant):

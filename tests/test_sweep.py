@@ -14,7 +14,7 @@ import pytest
 
 from mjx_quadarm import cli
 from mjx_quadarm.tune import run as tuner
-from mjx_quadarm.sweep import engine, spec, store
+from mjx_quadarm.sweep import engine, plan, spec, store
 from mjx_quadarm.sweep.plan import plan_chunks
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.loading import load_inputs
@@ -220,24 +220,24 @@ def test_stale_temporaries_are_hidden_and_removed_and_a_bad_chunk_is_moved_aside
     plan's chunks are checked against a folder prepared by hand)."""
     s = spec.parse(BASE)
     out = tmp_path / "out"
-    rows = store.check_out_for(s, out)
+    rows = plan.check_out_for(s, out)
     chunks = engine.plan_chunks(rows, s.chunk_size)
     (out / "rows").mkdir()
-    good = pd.DataFrame({"row": [0], "config_hash": [store.spec_hash(s)], "x": [1.0]})
+    good = pd.DataFrame({"row": [0], "config_hash": [plan.spec_hash(s)], "x": [1.0]})
     store.write_chunk(good, store.chunk_path(out, 0))
     stale = out / "rows" / "_chunk-00001.parquet.12345.tmp"
     stale.write_bytes(b"PAR1 half a file")
     assert pd.read_parquet(out / "rows").shape == (1, 3)  # the README's reader skips the hidden temporary
     assert store.remove_stale_temporaries(out) == 1 and not stale.exists()
-    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == {0}
+    assert store.finished_chunks(out, chunks, plan.spec_hash(s)) == {0}
     data = store.chunk_path(out, 0).read_bytes()
     store.chunk_path(out, 0).write_bytes(data[: len(data) // 2])  # truncated
-    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == set()
+    assert store.finished_chunks(out, chunks, plan.spec_hash(s)) == set()
     assert "failed its check" in capsys.readouterr().err
     assert not store.chunk_path(out, 0).exists() and len(list((out / "rows" / "_bad").iterdir())) == 1
     other = good.assign(config_hash="another")
     store.write_chunk(other, store.chunk_path(out, 0))
-    assert store.finished_chunks(out, chunks, store.spec_hash(s)) == set()
+    assert store.finished_chunks(out, chunks, plan.spec_hash(s)) == set()
 
 
 def test_chunk_columns_carry_their_units(tmp_path):
@@ -254,7 +254,7 @@ def test_chunk_columns_carry_their_units(tmp_path):
 def test_other_spec_in_out_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     s1 = spec.parse(BASE)
-    store._check_out(out, s1, store.spec_hash(s1), 1, 1)
+    store.check_out(out, plan.manifest_of(s1))
     s2 = _write(tmp_path, BASE.replace("m_p = [0.24]", "m_p = [0.30]"))
     assert cli.main(["sweep", str(s2), "--out", str(out)]) == 2
     err = capsys.readouterr().err

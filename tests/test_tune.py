@@ -10,6 +10,7 @@ from mjx_quadarm import cli
 from mjx_quadarm.control import gains_file
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep import engine, spec, store
+from mjx_quadarm.sweep.plan import check_out_for, spec_hash
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.control import laws as C
 
@@ -95,7 +96,7 @@ def test_tune_section_defaults_and_hash():
     rows = expand(s)
     assert rows.loc[rows.controller == "tuned", "k_coup"].isna().all()  # known only once tuned
     other = spec.parse(SPEC + TUNE.replace("steps = 2", "steps = 3"))
-    assert store.spec_hash(s) != store.spec_hash(other)
+    assert spec_hash(s) != spec_hash(other)
 
 
 BAD = [
@@ -156,7 +157,7 @@ def test_tuned_rows_with_table4_gains_equal_the_mcg_rows(tmp_path):
     gains_file.write_gains(tmp_path / "other.toml", C.mcg_gains(0.4)._replace(kp_pos=np.array([4.0, 4.0, 6.0])), "coop")
     s2 = spec.load(_write(tmp_path, alone("tuned/coop").replace("chunk_size = 4", 'chunk_size = 4\ngains = "other.toml"'),
                           "s2.toml"))
-    assert store.spec_hash(load_inputs(s2)) != store.spec_hash(load_inputs(s))  # the gains are part of the config
+    assert spec_hash(load_inputs(s2)) != spec_hash(load_inputs(s))  # the gains are part of the config
     t2 = engine.sweep(s2, tmp_path / "b", progress=False).rows.query("controller == 'tuned'")
     assert t2["k_coup"].iloc[0] == pytest.approx(0.4)
     assert t2["rms_error_m"].iloc[0] != t["rms_error_m"].iloc[0]
@@ -210,7 +211,7 @@ def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_pat
 
     s = spec.load(_write(tmp_path, SPEC + TUNE))
     out = tmp_path / "out"
-    store.check_out_for(s, out)  # the manifest, as a first sweep writes it
+    check_out_for(s, out)  # the manifest, as a first sweep writes it
     (out / "rows").mkdir(parents=True)
     for c in plan_chunks(expand(s), s.chunk_size):
         store.chunk_path(out, c.index).write_bytes(b"")  # present, not valid

@@ -33,11 +33,11 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.sweep import hosts
 from mjx_quadarm.sweep import program as P
-from mjx_quadarm.sweep.plan import Chunk, plan_chunks
+from mjx_quadarm.sweep.plan import Chunk, check_out_for, plan_chunks, spec_hash
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
-from mjx_quadarm.sweep.store import (check_out_for, chunk_path, finished_chunks, load_rows, provenance,
-                                     remove_stale_temporaries, spec_hash, write_chunk)
+from mjx_quadarm.sweep.store import (chunk_path, finished_chunks, load_rows, provenance, remove_stale_temporaries,
+                                     write_chunk)
 
 
 class SweepResult(NamedTuple):

@@ -7,7 +7,8 @@ temporaries are removed when a sweep starts; a chunk counts as finished only if 
 footer reads and its rows and config hash are the plan's (``finished_chunks``), else it is moved
 to ``rows/_bad/`` with a one-line warning and computed again. One process at a time holds the
 folder (``lock``, an OS file lock released on any exit). A folder holding another spec's
-results is refused. Column units live in each Parquet field's metadata (``UNITS``).
+results is refused (``check_out`` compares the folder's ``Manifest``: the store takes that
+part of a spec, not the spec). Column units live in each Parquet field's metadata (``UNITS``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import mujoco
@@ -30,10 +32,7 @@ import pyarrow.parquet as pq
 from mjx_quadarm import __version__
 from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.outdir import check_writable
-from mjx_quadarm.core.provenance import config_hash, git_commit
-from mjx_quadarm.sweep.plan import plan_chunks
-from mjx_quadarm.sweep.rows import expand
-from mjx_quadarm.sweep.spec import SweepSpec
+from mjx_quadarm.core.provenance import git_commit
 
 ROWS_DIR = "rows"
 BAD_DIR = "_bad"  # under ROWS_DIR: chunk files that failed the check, kept for inspection
@@ -70,19 +69,22 @@ def provenance(spec_hash: str, devices) -> dict:
             "device_kind": f"{devices[0].platform}:{devices[0].device_kind}", "n_devices": len(devices)}
 
 
-def spec_hash(spec: SweepSpec) -> str:
-    return config_hash({"spec": spec.normalized(), "package_version": __version__})
+class Manifest(NamedTuple):
+    """What a sweep folder records of its spec (``manifest.json`` and ``spec.toml``), all the store
+    needs of it: built from the spec by ``sweep.plan.manifest_of``."""
+
+    config_hash: str  # of the normalized spec and the package version (``plan.spec_hash``)
+    name: str
+    n_rows: int
+    n_chunks: int
+    spec: dict  # the normalized spec
+    source: str  # the spec's TOML text
 
 
-def check_out_for(spec: SweepSpec, out: str | Path, _rows=None):
-    """Refuse ``out`` if it holds another spec's results, else write its manifest; return the rows."""
-    rows = expand(spec) if _rows is None else _rows
-    _check_out(Path(out), spec, spec_hash(spec), len(rows), len(plan_chunks(rows, spec.chunk_size)))
-    return rows
-
-
-def _check_out(out: Path, spec: SweepSpec, h: str, n_rows: int, n_chunks: int):
+def check_out(out: str | Path, manifest: Manifest):
     """Refuse an ``out`` folder that holds another spec's results; write the manifest otherwise."""
+    out = Path(out)
+    h = manifest.config_hash
     man = out / MANIFEST
     if man.exists():
         try:
@@ -96,9 +98,10 @@ def _check_out(out: Path, spec: SweepSpec, h: str, n_rows: int, n_chunks: int):
     if (out / ROWS_DIR).exists() and any((out / ROWS_DIR).glob("chunk-*.parquet")):
         raise SpecError(f"out: {out} holds chunk files but no {MANIFEST}; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"config_hash": h, "name": spec.name, "n_rows": n_rows, "n_chunks": n_chunks, "spec": spec.normalized()}
+    doc = {"config_hash": h, "name": manifest.name, "n_rows": manifest.n_rows, "n_chunks": manifest.n_chunks,
+           "spec": manifest.spec}
     write_atomic_text(man, json.dumps(doc, indent=1))
-    write_atomic_text(out / "spec.toml", spec.source)
+    write_atomic_text(out / "spec.toml", manifest.source)
 
 
 def _tmp_for(path: Path) -> Path:

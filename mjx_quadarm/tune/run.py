@@ -54,7 +54,7 @@ from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep import engine
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
-from mjx_quadarm.sweep.store import check_out_for
+from mjx_quadarm.sweep.plan import check_out_for
 from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
 from mjx_quadarm.tune.objective import from_gains, project, violations

@@ -68,7 +68,7 @@ def make_fleet(nominal: VehicleParams, act: ActuatorParams, m_p, l_p, scenario, 
     pp, model = jax.vmap(one)(jnp.asarray(m_p, dtype), jnp.asarray(l_p, dtype), jnp.asarray(seed, jnp.int32))
     return Fleet(pp, model, jnp.asarray(scenario, jnp.int32),
                  traj.ScenarioParams(jnp.asarray(speed, dtype), jnp.asarray(accel, dtype),
-                                     jnp.full(jnp.shape(speed), traj.SQUARE_RADIUS, dtype)))
+                                     jnp.full(np.shape(speed), traj.SQUARE_RADIUS, dtype)))
 
 
 class Estimate(NamedTuple):
