@@ -59,11 +59,13 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
                 # a finished tuning is always loaded (cheap): a chunk file that exists but is bad is rerun
                 # by the engine, and needs the gains too
                 if _missing_chunks(spec, out) or (out / tuner.TUNING_DIR / "tune.json").exists():
-                    spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
+                    spec = replace(spec, tuned_gains=tuner.tune(tuner.TuneJob.of(spec), out, progress,
+                                                                     tuner.validation_of(spec)).gains)
         elif tunes:
             procs.wait(tuned)  # then the tuning is there to load (process 0 tuned only if work was left)
             if (Path(out) / tuner.TUNING_DIR / "tune.json").exists():
-                spec = replace(spec, tuned_gains=tuner.tune(spec, out, progress).gains)
+                spec = replace(spec, tuned_gains=tuner.tune(tuner.TuneJob.of(spec), out, progress,
+                                                                     tuner.validation_of(spec)).gains)
         res = engine.sweep(spec, out, devices=devices, progress=progress, process_index=procs.index,
                            process_count=procs.count)
         if spec.sensitivity is not None and procs.first:

@@ -216,7 +216,7 @@ def test_sweep_loads_a_finished_tuning_even_when_every_chunk_file_exists(tmp_pat
     for c in plan_chunks(expand(s), s.chunk_size):
         store.chunk_path(out, c.index).write_bytes(b"")  # present, not valid
     tuned, swept = [], []
-    monkeypatch.setattr(tuner, "tune", lambda sp, o, progress: tuned.append(o) or type("R", (), {"gains": "G"}))
+    monkeypatch.setattr(tuner, "tune", lambda job, o, progress, validate: tuned.append(o) or type("R", (), {"gains": "G"}))
     monkeypatch.setattr(engine, "sweep", lambda sp, o, **kw: swept.append(sp.tuned_gains))
     commands.sweep(s, out, progress=False)
     assert len(tuned) == 1 and swept == ["G"]  # bad files are missing chunks: tuned first

@@ -1,6 +1,10 @@
 """``quadarm tune``: gradient-based tuning of the mcg gains in parallel time, and its held-out evaluation.
 
-A spec's ``[tune]`` section (``spec.TuneSpec``) says what to train on. ``tune`` builds the training
+A spec's ``[tune]`` section (``spec.TuneSpec``) says what to train on. The training takes that part
+of the spec (``TuneJob``: the spec's name, its ``[tune]`` section and its Monte-Carlo perturbation),
+and the choice between a front's weightings a ``Validation`` (the candidates flown on the sweep's
+plant with its noise, ``validation_of``), so the sweep spec itself does not travel through the
+training. ``tune`` builds the training
 fleet (training points x Monte-Carlo seeds, ``windows.make_fleet``), compiles the objective
 once (``windows.Windows``: reverse mode over truncated windows anchored on a forward
 reference rollout, all windows of all vehicles in one batch; or forward mode over the whole span),
@@ -32,7 +36,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,11 +53,13 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.numerics import MATMUL_PRECISION
 from mjx_quadarm.core.provenance import config_hash, git_commit
 from mjx_quadarm.loop import scenarios as traj
+from mjx_quadarm.loop.montecarlo import Perturbation
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.registry import make_plant
 from mjx_quadarm.sweep import engine
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
+from mjx_quadarm.sweep.tune_spec import TuneSpec
 from mjx_quadarm.sweep.plan import check_out_for
 from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
@@ -79,6 +85,34 @@ class TuneResult(NamedTuple):
     validation: object = None  # DataFrame of the validation flights (a front only)
 
 
+class TuneJob(NamedTuple):
+    """What the training needs of a spec: ``name`` (for the files' metadata), ``tune`` (its
+    ``[tune]`` section) and ``perturbation`` (the Monte-Carlo model of the training vehicles)."""
+
+    name: str
+    tune: TuneSpec
+    perturbation: Perturbation
+
+    @classmethod
+    def of(cls, spec: SweepSpec) -> "TuneJob":
+        if spec.tune is None:
+            raise SpecError("tune: the spec has no [tune] section")
+        return cls(spec.name, spec.tune, spec.perturbation)
+
+
+class Validation(NamedTuple):
+    """A front's validation flights, on the sweep's plant with its noise (``validation_of``)."""
+
+    pair_rows: Callable  # (scenario, points, seeds) -> rows of the sweep's columns (front.pair_rows)
+    evaluate: Callable  # (candidates, rows, base_seed) -> one result row per candidate and row (front.evaluate)
+
+
+def validation_of(spec: SweepSpec) -> Validation:
+    """``spec``'s plant, noise and batch for the validation flights of a front."""
+    return Validation(lambda scenario, points, seeds: F.pair_rows(spec, scenario, points, seeds),
+                      lambda candidates, rows, base_seed: F.evaluate(spec, candidates, rows, base_seed=base_seed))
+
+
 def _cast(tree, dtype):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tree)
 
@@ -87,13 +121,13 @@ def _numpy(tree):
     return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64) if np.ndim(x) else float(x), tree)
 
 
-def training_rows(spec: SweepSpec) -> pd.DataFrame:
+def training_rows(job: TuneJob) -> pd.DataFrame:
     """One row per training vehicle: set index, scenario, (m_p, l_p, speed, accel), seed."""
     rows = []
-    for i, t in enumerate(spec.tune.train):
+    for i, t in enumerate(job.tune.train):
         for mp, lp, v in t.points:
             sp = traj.make_params(t.scenario, v)
-            for s in spec.tune.seeds:
+            for s in job.tune.seeds:
                 rows.append({"set": i, "scenario": t.scenario.value, "m_p": mp, "l_p": lp, "speed": float(sp.speed),
                              "accel": float(sp.accel), "seed": s})
     return pd.DataFrame(rows)
@@ -104,9 +138,9 @@ def _reference_vehicle():
     return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), nominal_params().vehicle)
 
 
-def start_gains(spec: SweepSpec):
+def start_gains(job: TuneJob):
     """Table 4's mcg gains with ``init_k_coup``, projected into Assumption 2 (the tuner's start)."""
-    return _numpy(project(mcg_gains(spec.tune.init_k_coup), _reference_vehicle()))
+    return _numpy(project(mcg_gains(job.tune.init_k_coup), _reference_vehicle()))
 
 
 class Objective(NamedTuple):
@@ -115,24 +149,27 @@ class Objective(NamedTuple):
     raw0: object  # TunableParams of the start
 
 
-def make_objective(spec: SweepSpec, dtype=jnp.float32) -> Objective:
-    """The training span, fleet and start of ``spec.tune`` (the plant: the sweep's solver settings)."""
-    ts = spec.tune
+def make_objective(job: TuneJob | SweepSpec, dtype=jnp.float32) -> Objective:
+    """The training span, fleet and start of ``job.tune`` (a spec: its ``TuneJob``)."""
+    job = job if isinstance(job, TuneJob) else TuneJob.of(job)
+    ts = job.tune
     dt = float(nominal_params().actuator.dt)
     ref = _cast(_reference_vehicle(), dtype)
-    template = _cast(start_gains(spec), dtype)
-    rows = training_rows(spec)
+    template = _cast(start_gains(job), dtype)
+    rows = training_rows(job)
     scenarios = [traj.SCENARIOS.index(s) for s in rows["scenario"]]
     one = scenarios[0] if len(set(scenarios)) == 1 else None
     windows = Windows(make_plant(ts.plant), ts.mode.value, int(round(ts.start_s / dt)), int(round(ts.window_s / dt)),
                       ts.n_windows, template, ref, scenario=one)
     fleet = make_fleet(nominal_params().vehicle, nominal_params().actuator, rows["m_p"], rows["l_p"], scenarios,
-                       rows["speed"], rows["accel"], rows["seed"], ts.base_seed, spec.perturbation, dtype)
+                       rows["speed"], rows["accel"], rows["seed"], ts.base_seed, job.perturbation, dtype)
     return Objective(windows, fleet, _cast(from_gains(template, ref), dtype))
 
 
-def tune_hash(spec: SweepSpec) -> str:
-    return config_hash({"tune": spec.tune.normalized(), "perturbation": spec.perturbation._asdict(),
+def tune_hash(job: TuneJob | SweepSpec) -> str:
+    """The identity of a tuning: its ``[tune]`` section, perturbation and the package version."""
+    job = job if isinstance(job, TuneJob) else TuneJob.of(job)
+    return config_hash({"tune": job.tune.normalized(), "perturbation": job.perturbation._asdict(),
                         "package_version": __version__})
 
 
@@ -140,11 +177,11 @@ def _front_path(tdir: Path, i: int) -> Path:
     return tdir / "front" / f"w{i}.toml"
 
 
-def _save_weighting(tdir: Path, i: int, gains, hist: pd.DataFrame, spec: SweepSpec):
+def _save_weighting(tdir: Path, i: int, gains, hist: pd.DataFrame, job: TuneJob):
     """One finished weighting of a front (a rerun after an interruption goes on from it)."""
     _front_path(tdir, i).parent.mkdir(parents=True, exist_ok=True)
-    write_gains(_front_path(tdir, i), gains, spec.tune.mode.value, {"spec": spec.name, "weighting": i,
-                                                                     "weights": list(spec.tune.weightings[i])})
+    write_gains(_front_path(tdir, i), gains, job.tune.mode.value, {"spec": job.name, "weighting": i,
+                                                                    "weights": list(job.tune.weightings[i])})
     hist.to_parquet(_front_path(tdir, i).with_suffix(".parquet"), index=False)  # last: marks it finished
 
 
@@ -158,7 +195,7 @@ def _load_weighting(tdir: Path, i: int, h: str):
     return read_gains(_front_path(tdir, i))[0], hist
 
 
-def _load_previous(tdir: Path, h: str, spec: SweepSpec):
+def _load_previous(tdir: Path, h: str, job: TuneJob):
     info_path = tdir / "tune.json"
     if not (info_path.exists() and (tdir / "gains.toml").exists() and (tdir / "history.parquet").exists()):
         return None
@@ -171,7 +208,7 @@ def _load_previous(tdir: Path, h: str, spec: SweepSpec):
                         f"choose another --out or remove it")
     gains, _ = read_gains(tdir / "gains.toml")
     initial, _ = read_gains(tdir / "initial.toml")
-    n = len(spec.tune.weightings)
+    n = len(job.tune.weightings)
     front = tuple(read_gains(_front_path(tdir, i))[0] for i in range(n)) if n > 1 else (gains,)
     val = pd.read_parquet(tdir / "validation.parquet") if (tdir / "validation.parquet").exists() else None
     return TuneResult(gains, initial, pd.read_parquet(tdir / "history.parquet"), info, True, front, val)
@@ -191,17 +228,18 @@ def compile_objective(obj: Objective, gradient: str, precision: str = MATMUL_PRE
     return anchor, estimate, time.perf_counter() - t0
 
 
-def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
-    """Tune the mcg gains of ``spec.tune`` into ``out/tuning`` (or load an identical earlier tuning)."""
-    if spec.tune is None:
-        raise SpecError("tune: the spec has no [tune] section")
-    ts = spec.tune
+def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validation | None = None) -> TuneResult:
+    """Tune the mcg gains of ``job.tune`` into ``out/tuning`` (or load an identical earlier tuning).
+    ``validate`` (``validation_of(spec)``) chooses between a front's weightings; a front needs one."""
+    ts = job.tune
     tdir = Path(out) / TUNING_DIR
-    h = tune_hash(spec)
-    prev = _load_previous(tdir, h, spec)
+    h = tune_hash(job)
+    prev = _load_previous(tdir, h, job)
     if prev is not None:
         return prev
-    obj = make_objective(spec)
+    if len(ts.weightings) > 1 and validate is None:
+        raise ValueError("tune: a front of several weightings needs a validation (validation_of(spec))")
+    obj = make_objective(job)
     weightings = ts.weightings
     done = {i: _load_weighting(tdir, i, h) for i in range(len(weightings))} if len(weightings) > 1 else {}
     done = {i: d for i, d in done.items() if d is not None}
@@ -209,7 +247,7 @@ def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
     if len(done) < len(weightings):
         anchor_fn, estimate_fn, t_compile = compile_objective(obj, ts.gradient)
     every = 1 if ts.gradient == "forward" else ts.reanchor_every
-    bar = tqdm(total=len(weightings) * (ts.steps + 1), desc=f"tune {spec.name}", unit="step", disable=not progress,
+    bar = tqdm(total=len(weightings) * (ts.steps + 1), desc=f"tune {job.name}", unit="step", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
     histories, front = [], []
     try:
@@ -237,7 +275,7 @@ def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
             hist = pd.DataFrame(hist).assign(weighting=i, swing_weight=wts[1], tune_hash=h)
             gains = _numpy(obj.windows.gains(best))
             if len(weightings) > 1:
-                _save_weighting(tdir, i, gains, hist, spec)
+                _save_weighting(tdir, i, gains, hist, job)
             histories.append(hist)
             front.append(gains)
     finally:
@@ -251,18 +289,18 @@ def tune(spec: SweepSpec, out: str | Path, progress: bool = True) -> TuneResult:
         cands = F.baselines(ts.mode.value, (1.0,), with_pd=False) + [
             F.tuned(n, g, ts.mode.value, wts[1]) for n, g, wts in zip(names, front, weightings)]
         seeds = ts.seeds[:VALIDATION_SEEDS]
-        pairs = pd.concat([F.pair_rows(spec, t.scenario, t.points, seeds) for t in ts.train], ignore_index=True)
-        validation = F.evaluate(spec, cands, pairs, base_seed=ts.base_seed)
+        pairs = pd.concat([validate.pair_rows(t.scenario, t.points, seeds) for t in ts.train], ignore_index=True)
+        validation = validate.evaluate(cands, pairs, ts.base_seed)
         chosen, comps = F.select(validation, names)
-    info = _info(spec, h, hist, chosen, comps, t_compile, len(obj.fleet.scenario), n_reals(obj.raw0),
+    info = _info(job, h, hist, chosen, comps, t_compile, len(obj.fleet.scenario), n_reals(obj.raw0),
                  violations(front[chosen], _reference_vehicle()))
-    _write(tdir, spec, hist, initial, front, chosen, validation, info)
+    _write(tdir, job, hist, initial, front, chosen, validation, info)
     shutil.rmtree(tdir / RESUME_DIR, ignore_errors=True)  # the tuning is complete (tune.json written)
     return TuneResult(front[chosen], initial, hist, info, False, front, validation)
 
 
-def _info(spec, h, hist, chosen, comps, t_compile, n_vehicles, n_params, viol) -> dict:
-    ts = spec.tune
+def _info(job: TuneJob, h, hist, chosen, comps, t_compile, n_vehicles, n_params, viol) -> dict:
+    ts = job.tune
     dev = jax.devices()[0]
     steps = hist[hist["step"] > 0]
     fresh = hist[hist["fresh"] & hist["finite"]]
@@ -273,7 +311,7 @@ def _info(spec, h, hist, chosen, comps, t_compile, n_vehicles, n_params, viol) -
                         "loss_start": float(g["loss"].iloc[0])}
     window_steps = int(round(ts.window_s * 1000))
     n_windows = ts.n_windows if ts.gradient == "reverse" else 1
-    return {"tune_hash": h, "tune": ts.normalized(), "perturbation": spec.perturbation._asdict(),
+    return {"tune_hash": h, "tune": ts.normalized(), "perturbation": job.perturbation._asdict(),
             "n_vehicles": n_vehicles, "n_windows_per_step": n_vehicles * n_windows, "n_params": n_params,
             "vehicle_steps_per_evaluation": n_vehicles * ts.n_windows * window_steps, "compile_s": t_compile,
             "seconds_per_step_median": float(np.median(steps["wall_s"])) if len(steps) else float("nan"),
@@ -290,16 +328,16 @@ def _info(spec, h, hist, chosen, comps, t_compile, n_vehicles, n_params, viol) -
             "package_version": __version__, "git_commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
 
 
-def _write(tdir: Path, spec, hist, initial, front, chosen, validation, info):
-    ts = spec.tune
+def _write(tdir: Path, job: TuneJob, hist, initial, front, chosen, validation, info):
+    ts = job.tune
     tdir.mkdir(parents=True, exist_ok=True)
-    meta = {"spec": spec.name, "tune_hash": info["tune_hash"], "weighting": chosen, "best_step": info["best_step"],
+    meta = {"spec": job.name, "tune_hash": info["tune_hash"], "weighting": chosen, "best_step": info["best_step"],
             "device": info["device"], "git_commit": info["git_commit"]}
-    write_gains(tdir / "initial.toml", initial, ts.mode.value, {"spec": spec.name, "what": "Table 4 projected"})
+    write_gains(tdir / "initial.toml", initial, ts.mode.value, {"spec": job.name, "what": "Table 4 projected"})
     if validation is not None:
         validation.to_parquet(tdir / "validation.parquet", index=False)
     hist.to_parquet(tdir / "history.parquet", index=False)
-    plot_loss_curve(hist, tdir / "loss_curve.png", f"{spec.name}: mcg/{ts.mode.value} on the {ts.plant} plant, "
+    plot_loss_curve(hist, tdir / "loss_curve.png", f"{job.name}: mcg/{ts.mode.value} on the {ts.plant} plant, "
                                                    f"{info['n_vehicles']} vehicles ({ts.gradient} mode), "
                                                    f"{info['device']}")
     write_gains(tdir / "gains.toml", front[chosen], ts.mode.value, meta)
@@ -353,7 +391,7 @@ def tune_and_evaluate(spec: SweepSpec | str | Path, out: str | Path, progress: b
         raise SpecError("experiment: no experiment lists a 'tuned/<mode>' controller to evaluate the tuned gains on")
     out = Path(out)
     check_out_for(spec, out)  # refuse another spec's folder before spending time on tuning
-    result = tune(spec, out, progress)
+    result = tune(TuneJob.of(spec), out, progress, validation_of(spec))
     spec = replace(spec, tuned_gains=result.gains)
     res = engine.sweep(spec, out, devices=devices, progress=progress)
     held = None
