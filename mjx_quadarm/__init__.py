@@ -82,6 +82,7 @@ _API = {
     "load_rows": ("sweep.store", "load_rows"),
     "run": ("sweep.one_run", "run"),
     "validate": ("checks.validation", "validate"),
+    "info": ("core.environment", "info"),
 }
 __all__ = sorted(_API) + ["__version__", "set_cpu_flags", "usable_cores"]
 

@@ -36,6 +36,13 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def _cmd_info(args) -> int:
+    from mjx_quadarm.core.environment import format_info, info
+
+    print(format_info(info()))
+    return 0
+
+
 def _cmd_validate(args) -> int:
     from mjx_quadarm.checks.validation import format_table, validate
 
@@ -346,6 +353,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="quadarm", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mjx_quadarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("info", help="print what a run will use: jax, its backend and devices, the MuJoCo release, "
+                                    "the compilation cache")
+    p.set_defaults(func=_cmd_info)
+
     p = sub.add_parser("validate", help="check the analytic model and the plants against MuJoCo")
     p.add_argument("--only", help="comma-separated subset of checks (default: all)")
     p.set_defaults(func=_cmd_validate)

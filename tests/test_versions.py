@@ -79,3 +79,31 @@ def test_package_import_of_mjx_refuses_a_mismatched_pair():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("refused: mujoco ") and "pip install mujoco-mjx==" in r.stdout
+
+
+def test_the_cuda_extra_resolves_with_the_installed_jax(tmp_path):
+    """The README's GPU line (``pip install -e ".[cuda]"``) resolves: pip's resolver on the extra's
+    requirements as pyproject.toml lists them, beside the jax installed here (``--dry-run``: no CUDA
+    wheel downloaded), picks the CUDA plugin of that jax release."""
+    import json
+
+    extra = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]["cuda"]
+    report = tmp_path / "report.json"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--quiet", "--report", str(report),
+                        *extra, f"jax=={metadata.version('jax')}"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    names = {i["metadata"]["name"].lower(): i["metadata"]["version"] for i in json.loads(report.read_text())["install"]}
+    plugins = {n: v for n, v in names.items() if n.startswith("jax-cuda")}
+    assert plugins and set(plugins.values()) == {metadata.version("jax")}, plugins
+
+
+def test_info_names_the_backend_devices_and_the_mujoco_release(capsys):
+    from mjx_quadarm import cli
+
+    assert cli.main(["info"]) == 0
+    out = capsys.readouterr().out
+    lines = dict((s.strip() for s in line.split("  ", 1)) for line in out.splitlines())
+    assert lines["backend"] == "cpu" and "cpu" in lines["devices"]
+    assert lines["mujoco-mjx"] == metadata.version("mujoco-mjx") and lines["jax"] == metadata.version("jax")
+    assert "compile cache" in lines

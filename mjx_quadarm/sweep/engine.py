@@ -33,6 +33,7 @@ from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.sweep import hosts
 from mjx_quadarm.sweep import program as P
+from mjx_quadarm.core.environment import compile_cache_dir
 from mjx_quadarm.sweep.plan import Chunk, check_out_for, plan_chunks, spec_hash
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import SweepSpec, load
@@ -166,11 +167,9 @@ def enable_compile_cache() -> str | None:
 
     Left alone when ``JAX_COMPILATION_CACHE_DIR`` is set; ``QUADARM_CACHE_DIR=""`` turns it off.
     """
-    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return os.environ["JAX_COMPILATION_CACHE_DIR"]
-    path = os.environ.get("QUADARM_CACHE_DIR", str(Path.home() / ".cache" / "mjx_quadarm" / "xla"))
-    if not path:
-        return None
+    path = compile_cache_dir()
+    if path is None or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return path
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return path
