@@ -65,7 +65,7 @@ def _cmd_run(args) -> int:
         row, _ = run(args.scenario, args.controller, args.mode, args.k_coup, args.mass, args.length, args.speed,
                      args.plant, args.out, seed=args.seed, plot=not args.no_plot, horizon_s=args.horizon,
                      gains=args.gains, estimator=args.estimator, model=args.model, sysid=args.sysid,
-                     rls_acceleration=args.rls_acceleration)
+                     rls_acceleration=args.rls_acceleration, plant_config=args.plant_config)
     except ValueError as e:
         raise UsageError(str(e)) from None
     keys = ("status", "rms_error_m", "max_swing_deg", "max_roll_deg", "max_pitch_deg", "max_yaw_deg",
@@ -378,7 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass", type=float, required=True, help="payload mass m_p [kg]")
     p.add_argument("--length", type=float, required=True, help="cable length l_p [m]")
     p.add_argument("--speed", type=float, default=None, help="path or cruise speed [m/s] (default per scenario)")
-    p.add_argument("--plant", default="tendon", help="tendon | rigid | model (the 10-DOF model itself)")
+    p.add_argument("--plant", default="tendon", help="tendon | rigid | model (the 10-DOF model itself) | mjcf (your "
+                                                     "own MJCF, with --plant-config) | any registered plant")
+    p.add_argument("--plant-config", default=None,
+                   help="TOML file whose [plant] table configures the plant, as in a sweep spec (the mjcf plant: "
+                        "mjcf = \"vehicle.xml\" and [plant.map]; a sweep spec of that plant works as it is)")
     p.add_argument("--horizon", type=float, default=None,
                    help="stop after this many seconds [s] (default: the end of the evaluation window)")
     p.add_argument("--out", required=True, help="output folder")

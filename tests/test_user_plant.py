@@ -10,6 +10,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from mjx_quadarm.core.errors import SpecError
@@ -165,3 +166,21 @@ def test_the_test_vehicle_flies_a_sweep(tmp_path):
     assert (rows["rms_error_m"] < 0.3).all() and (rows["max_swing_deg"] < 45).all()
     # the spring cable stretches (about m_p g / k = 4.7 mm at rest), the constraint cable would not
     assert (rows["tendon_stretch_max"] > 2e-3).all()
+
+
+@pytest.mark.slow  # one rollout program of the user plant: about 1 min on 2 cores
+def test_quadarm_run_flies_the_users_plant_from_its_spec(tmp_path, capsys):
+    """``quadarm run --plant mjcf --plant-config SPEC``: the spec's [plant] table (file, map) builds
+    the plant, the row's mass and length go into it; without the file it is one line, exit 2."""
+    from mjx_quadarm import cli
+
+    base = ["run", "--scenario", "step", "--controller", "mcg", "--mode", "coop", "--mass", "0.3", "--length", "1.0",
+            "--plant", "mjcf", "--horizon", "6.0", "--no-plot"]
+    assert cli.main(base + ["--out", str(tmp_path / "none")]) == 2
+    assert "plant: the 'mjcf' plant needs --plant-config" in capsys.readouterr().err
+    assert cli.main(base + ["--plant-config", str(TOML), "--out", str(tmp_path / "run")]) == 0
+    row = pd.read_parquet(tmp_path / "run" / "metrics.parquet").iloc[0]
+    assert row["plant"] == "mjcf" and row["status"] == "ok" and row["m_p"] == 0.3 and row["l_p"] == 1.0
+    assert row["rms_error_m"] < 0.3 and row["tendon_stretch_max"] > 2e-3  # the file's spring cable
+    ts = pd.read_parquet(tmp_path / "run" / "timeseries.parquet")
+    assert np.isfinite(ts["z_payload"]).all() and abs(ts["cable_length"].iloc[-1] - 1.0) < 0.02

@@ -37,14 +37,38 @@ def _choice(field: str, value, enum):
         raise ValueError(f"{field}: unknown value {value!r}; choose from {', '.join(e.value for e in enum)}") from None
 
 
-def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, plant):
+def read_plant_config(plant: str, path: str | Path | None):
+    """The plant's config from the ``[plant]`` table (and the plant's ``[sweep]`` keys) of the TOML file
+    ``path``, its files read; the plant's defaults without a file. ``ValueError`` naming the field."""
+    import tomllib
+
+    entry = PLANTS.get(plant)
+    if path is None:
+        return entry.config()
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise ValueError(f"plant-config: cannot read {path}: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"plant-config: {path} is not valid TOML: {e}") from None
+    table, sweep_table = doc.get("plant", {}), doc.get("sweep", {})
+    if not isinstance(table, dict) or not isinstance(sweep_table, dict):
+        raise ValueError(f"plant-config: {path}: [plant] and [sweep] must be tables")
+    sweep_keys = {k: v for k, v in sweep_table.items() if k in entry.config.SWEEP_KEYS}
+    return entry.config.from_spec(table, sweep_keys, str(path), plant).load()
+
+
+def check_run_inputs(scenario, controller, mode, k_coup, mass, length, speed, plant, has_config: bool = False):
     """Validate user inputs; raise ``ValueError`` naming the first bad field."""
     traj.SCENARIOS.get(scenario)
     law_of(controller)
     check_mode(controller, mode)
-    if plant not in default_plants():
-        why = " (it needs a file: fly it with quadarm sweep)" if plant in PLANTS else ""
-        raise ValueError(f"plant: {plant!r} cannot fly here{why}; choose from {', '.join(default_plants())}")
+    if plant not in PLANTS:
+        raise ValueError(f"plant: unknown plant {plant!r}; choose from {', '.join(PLANTS.names())}")
+    if plant not in default_plants() and not has_config:
+        raise ValueError(f"plant: the {plant!r} plant needs --plant-config (a TOML file with its [plant] table, "
+                         f"as in a sweep spec)")
     for name, val in (("k-coup", k_coup), ("mass", mass), ("length", length)):
         if not np.isfinite(val):
             raise ValueError(f"{name}: must be a finite number, got {val}")
@@ -94,7 +118,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         length: float = 1.15, speed: float | None = None, plant: str = "tendon", out: str | Path | None = None,
         seed: int = 0, plot: bool = True, horizon_s: float | None = None, gains: str | Path | None = None,
         estimator: str = "none", model: str = "nominal", sysid: str | Path | None = None,
-        rls_acceleration: str = "rates"):
+        rls_acceleration: str = "rates", plant_config: str | Path | None = None):
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
@@ -108,10 +132,14 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     Monte-Carlo vehicle ``seed`` (perturbed as in a sweep) and ``model`` (``nominal``,
     ``identified`` or ``hybrid``) is the controller's model of it. ``rls_acceleration``: the RLS's
     ``q_ddot`` from rate differences (``rates``) or position second differences (``positions``).
+    ``plant``: any registered plant; ``plant_config``: a TOML file whose ``[plant]`` table (and the
+    ``[sweep]`` keys the plant reads) configures it, as in a sweep spec (paths relative to that
+    file): the ``mjcf`` plant needs one (its file and map), the others take their defaults without.
     """
     tuned_gains, mode, k_coup = resolve_gains(controller, mode, k_coup, gains)
     scenario, controller, mode, plant_kind = check_run_inputs(scenario, controller, mode, k_coup, mass, length,
-                                                              speed, plant)
+                                                              speed, plant, plant_config is not None)
+    config = read_plant_config(plant_kind, plant_config)
     if estimator not in ("none", "rls"):
         raise ValueError(f"estimator: unknown estimator {estimator!r}; choose from none, rls")
     if estimator == "rls" and not law_of(controller).estimator:
@@ -144,7 +172,7 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     window = effective_window(scenario, sp, horizon_s)
     n_active = n_steps_for(window[1], params.actuator.dt)
     n = n_active + (-n_active) % RECORD_EVERY
-    plant_obj = make_plant(plant_kind, params)
+    plant_obj = make_plant(plant_kind, params, config=config)
     roll = jax.jit(make_rollout(plant_obj, controller, mode, scenario, n, record_every=RECORD_EVERY,
                                 estimator=estimator))
     extras = default_extras(n_active)
