@@ -209,3 +209,11 @@ def test_the_committed_paper_tables_rebuild_from_its_rows():
     assert [t.number for t in tables] == [5, 6, 7, 8, 9]
     for t in tables:
         assert t.markdown() + "\n" == (root / "tables" / f"table{t.number}.md").read_text(), t.number
+
+
+def test_figure_labels_are_words_with_units():
+    assert plots.variant("pd", "none") == "PD, no swing compensation"
+    assert plots.variant("mcg", "uav", 1.0) == "MCG, platform channel, k_coup = 1"
+    assert plots.variant("tuned", "coop") == "MCG, tuned gains, arm + platform (coop)"
+    assert plots.scenario_words("accel_brake") == "accelerate-brake run"
+    assert all(unit in label for (label, _), unit in zip(plots.METRICS.values(), ("[deg]", "[m]", "[s]")))

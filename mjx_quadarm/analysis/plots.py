@@ -7,6 +7,7 @@ figure share one colour scale and one colour bar.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,24 @@ def _plt():
     return plt
 
 
+SCENARIO_WORDS = {"step": "position step", "figure8": "figure-8 path", "square": "square path",
+                  "accel_brake": "accelerate-brake run"}
+MODE_WORDS = {"none": "no swing compensation", "arm": "arm channel", "uav": "platform channel",
+              "coop": "arm + platform (coop)", "wls": "eq. 31 as printed (wls)"}
+
+
 def variant(controller: str, mode: str, k_coup: float | None = None) -> str:
-    if controller == "pd" or mode == "none":
-        return f"{controller}" if controller == "pd" else "mcg/none"
-    return f"{controller}/{mode}" + ("" if k_coup is None else f" k={k_coup:g}")
+    """A controller variant in words, for titles and labels (``k_coup``: the coupling gain shown)."""
+    if controller == "pd":
+        return "PD, no swing compensation"
+    law = "MCG" if controller == "mcg" else "MCG, tuned gains"
+    if mode == "none":
+        return f"{law}, {MODE_WORDS['none']}"
+    return f"{law}, {MODE_WORDS.get(mode, mode)}" + ("" if k_coup is None else f", k_coup = {k_coup:g}")
+
+
+def scenario_words(scenario: str) -> str:
+    return SCENARIO_WORDS.get(scenario, scenario)
 
 
 def _variants(rows: pd.DataFrame, one_k: bool):
@@ -39,7 +54,7 @@ def _variants(rows: pd.DataFrame, one_k: bool):
     out = []
     est = rows["estimator"] if "estimator" in rows else pd.Series("none", index=rows.index)
     for (c, m, e), r in rows.assign(_est=est).groupby(["controller", "mode", "_est"], sort=False):
-        suffix = "" if e == "none" else f" +{e}"
+        suffix = "" if e == "none" else (" + RLS payload-mass estimate" if e == "rls" else f" + {e}")
         if one_k and c == "mcg" and m != "none":
             k = 1.0 if np.isclose(r["k_coup"], 1.0).any() else float(r["k_coup"].max())
             r = r[np.isclose(r["k_coup"], k)]
@@ -79,10 +94,10 @@ def heatmap_figure(panels, ycol, xcol, ylabel, xlabel, metric, title, path):
     im = None
     for ax, (name, ys, xs, mean, ndiv) in zip(axes[0], grids):
         im = ax.imshow(np.ma.masked_invalid(mean), origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
-        ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
-        ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+        ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
+        ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
         ax.set_xlabel(xlabel)
-        ax.set_title(name, fontsize=10)
+        ax.set_title(textwrap.fill(name, 30), fontsize=9)
         for i in range(len(ys)):
             for j in range(len(xs)):
                 txt = "" if not np.isfinite(mean[i, j]) else format(mean[i, j], fmt)
@@ -93,7 +108,7 @@ def heatmap_figure(panels, ycol, xcol, ylabel, xlabel, metric, title, path):
                     ax.text(j, i, txt, ha="center", va="center", fontsize=8, color="black" if bright else "white")
     axes[0][0].set_ylabel(ylabel)
     fig.colorbar(im, ax=list(axes[0]), label=label, shrink=0.9)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(f"{label[0].upper()}{label[1:]}: {title}", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -112,8 +127,9 @@ def heatmaps(rows: pd.DataFrame, out: str | Path) -> list[Path]:
                 for m in metrics:
                     p = heatmap_figure(_variants(rv, one_k=True), "m_p", "l_p", "payload mass m_p [kg]",
                                        "cable length l_p [m]", m,
-                                       f"{exp}: {scen} at {v:g} m/s\nMonte-Carlo mean over seeds "
-                                       f"(×n: diverged rollouts left out)", out / f"heatmap_{exp}_mass_length_{m}.png")
+                                       f"{scenario_words(scen)} at {v:g} m/s (experiment {exp})\nMonte-Carlo "
+                                       f"mean over {rv['seed'].nunique()} seed(s); ×n: diverged rollouts left out",
+                                       out / f"heatmap_{exp}_mass_length_{m}.png")
                     paths += [p] if p else []
         coupled = r[(r["controller"] == "mcg") & (r["mode"] != "none")]
         tuned = r[r["controller"] == "tuned"]
@@ -121,12 +137,13 @@ def heatmaps(rows: pd.DataFrame, out: str | Path) -> list[Path]:
             if rp["speed"].nunique() >= 2 and rp["k_coup"].nunique() >= 2:
                 rt = tuned[np.isclose(tuned["m_p"], mp) & np.isclose(tuned["l_p"], lp)]
                 panels = [(variant("mcg", md), g) for md, g in rp.groupby("mode", sort=False)]
-                panels += [(f"tuned/{md} (its k_coup)", g) for md, g in rt.groupby("mode", sort=False)]
+                panels += [(variant("tuned", md) + " (its own k_coup)", g) for md, g in rt.groupby("mode", sort=False)]
                 for m in metrics:
                     p = heatmap_figure(panels,
                                        "speed", "k_coup", "speed v [m/s]", "coupling gain k_coup [-]", m,
-                                       f"{exp}: {scen}, m_p = {mp:g} kg, l_p = {lp:g} m\nMonte-Carlo mean over seeds "
-                                       f"(×n: diverged rollouts left out)",
+                                       f"{scenario_words(scen)}, m_p = {mp:g} kg, l_p = {lp:g} m (experiment "
+                                       f"{exp})\nMonte-Carlo mean over {rp['seed'].nunique()} seed(s); ×n: "
+                                       f"diverged rollouts left out",
                                        out / f"heatmap_{exp}_speed_coupling_{m}.png")
                     paths += [p] if p else []
     return paths
@@ -141,7 +158,8 @@ def distributions(rows: pd.DataFrame, out: str | Path) -> list[Path]:
     for exp, r in rows.groupby("experiment", sort=False):
         metrics = [m for m in METRICS if r[m].notna().any()]
         vs = _variants(r, one_k=True)
-        fig, axes = plt.subplots(1, len(metrics), figsize=(max(3.6 * len(metrics) + 0.6, 6.0), 3.9), squeeze=False,
+        width = max(1.0 * len(vs), 3.6)  # an inch a controller variant: its label in words fits
+        fig, axes = plt.subplots(1, len(metrics), figsize=(max(width * len(metrics) + 0.6, 6.0), 4.2), squeeze=False,
                                  constrained_layout=True)
         for ax, m in zip(axes[0], metrics):
             data, labels = [], []
@@ -149,7 +167,7 @@ def distributions(rows: pd.DataFrame, out: str | Path) -> list[Path]:
                 ok = g.loc[g["status"] != "diverged", m].astype(float)
                 data.append(ok[np.isfinite(ok)].to_numpy())
                 ndiv = int((g["status"] == "diverged").sum())
-                labels.append(name + (f"\n(×{ndiv} div.)" if ndiv else ""))
+                labels.append(textwrap.fill(name, 16) + (f"\n(×{ndiv} diverged)" if ndiv else ""))
             ax.boxplot([d if len(d) else [np.nan] for d in data], showfliers=False)
             for i, d in enumerate(data):
                 jitter = np.linspace(-0.12, 0.12, len(d)) if len(d) > 1 else np.zeros(len(d))
@@ -157,12 +175,12 @@ def distributions(rows: pd.DataFrame, out: str | Path) -> list[Path]:
             if m == "settling_time_s" and "settled" in r:
                 never = [int((g["settled"] == False).sum()) for _, g in vs]  # noqa: E712 (nullable booleans)
                 labels = [lab + (f"\n{k} never settled:\nwindow length" if k else "") for lab, k in zip(labels, never)]
-            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, fontsize=8)
+            ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
             ax.set_ylabel(METRICS[m][0])
             ax.grid(True, axis="y", alpha=0.3)
         n_seeds = r["seed"].nunique()
-        fig.suptitle(f"{exp}: {r['scenario'].iloc[0]}\nrollouts over {n_seeds} seed(s) and the experiment's grid "
-                     f"points, diverged left out", fontsize=10)
+        fig.suptitle(f"{scenario_words(r['scenario'].iloc[0])} (experiment {exp})\nevery rollout over {n_seeds} "
+                     f"seed(s) and the experiment's grid points; diverged rollouts left out", fontsize=10)
         path = out / f"distribution_{exp}.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
