@@ -192,6 +192,14 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
     assert p.returncode == 0, err
     pd.testing.assert_frame_equal(_results(_rows(out)), _results(want))
     assert not list((out / "rows").glob("*.tmp")) and not list(out.glob("_*.tmp"))
+    # the folder's run log: the clean run's events in order; the killed runs' whole lines, then a finish
+    from mjx_quadarm.sweep.run_log import read_log
+
+    ref_events = read_log(ref)
+    assert [e["event"] for e in ref_events] == ["started", "compiled"] + ["chunk"] * 6 + ["finished"]
+    assert sum(e["rollouts"] for e in ref_events if e["event"] == "chunk") == 12 == ref_events[-1]["rollouts_computed"]
+    events = read_log(out)
+    assert events[-1]["event"] == "finished" and {e["chunk"] for e in events if e["event"] == "chunk"} <= set(range(6))
 
 
 def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):

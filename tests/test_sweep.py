@@ -375,3 +375,17 @@ def test_chunks_with_and_without_the_estimator_read_as_one_dataset(tmp_path):
     col = df["rls_converged_effective"]
     assert str(col.dtype) == "boolean" and col.isna().tolist() == [True, True, False, False]
     assert col.iloc[2] and not col.iloc[3]
+
+
+def test_the_run_log_is_json_lines_and_a_cut_last_line_is_skipped(tmp_path):
+    from mjx_quadarm.sweep import run_log
+
+    run_log.append(tmp_path, "started", 1, 2, spec="s", rows=3)
+    run_log.append(tmp_path, "finished", 1, 2, seconds=np.float32(1.5), rollouts_computed=3)
+    with open(tmp_path / run_log.RUN_LOG, "a") as f:
+        f.write('{"event": "chunk", "chu')  # a process killed in the middle of a line
+    events = run_log.read_log(tmp_path)
+    assert [e["event"] for e in events] == ["started", "finished"] and events[1]["seconds"] == 1.5
+    assert events[0]["process"] == 1 and events[0]["processes"] == 2 and events[0]["time"].endswith("Z")
+    assert len(pd.read_json(tmp_path / run_log.RUN_LOG, lines=True, nrows=2)) == 2
+    assert run_log.read_log(tmp_path / "none") == []

@@ -26,10 +26,9 @@ import pandas as pd
 
 from mjx_quadarm import usable_cores
 from mjx_quadarm.core.errors import SpecError
+from mjx_quadarm.sweep.run_log import read_log
 
 DEFAULT_SPEC = "sweeps/scaling.toml"
-_COMPILED = re.compile(r"sweep program compiled .*?, ([\d.]+) s\)")
-_COMPUTED = re.compile(r"computed (\d+) rollouts in ")
 
 
 def default_layouts() -> list[str]:
@@ -81,8 +80,9 @@ def run_layout(spec: str | Path, layout: str, folder: Path) -> dict:
     for p, (_, err) in zip(procs, outs):
         if p.returncode != 0:
             raise RuntimeError(f"layout {layout}: a process exited {p.returncode}: {err.strip()[-500:]}")
-    compile_s = max((float(m.group(1)) for _, err in outs for m in _COMPILED.finditer(err)), default=np.nan)
-    n_rollouts = sum(int(m.group(1)) for m in (_COMPUTED.search(o) for o, _ in outs) if m)
+    events = read_log(folder)  # the sweep folder's run_log.jsonl: every process's events
+    compile_s = max((e["seconds"] for e in events if e["event"] == "compiled" and e["new"]), default=np.nan)
+    n_rollouts = sum(e["rollouts_computed"] for e in events if e["event"] == "finished")
     rows = pd.read_parquet(folder / "rows")
     n_steps = float(rows["n_steps"].sum())
     per_chunk = rows.groupby("chunk")["chunk_wall_time_s"].first()  # process i ran the chunks c % P == i

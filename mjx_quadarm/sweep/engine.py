@@ -6,7 +6,7 @@ horizons first, mixing experiments, scenarios and controllers), compiles the pla
 sharded along the batch axis, segment by segment until its longest row ends; shorter rollouts
 freeze after their own ``n_steps``), reduces each to rows (``program.finalize_rows``) and writes
 them to the sweep folder (``store``: ``rows/chunk-NNNNN.parquet`` through an atomic rename, beside
-``manifest.json``). The chunk plan depends only on the spec, so a rerun after an interruption
+``manifest.json``; every run appends its events to ``run_log.jsonl``, ``run_log``). The chunk plan depends only on the spec, so a rerun after an interruption
 (even ``kill -9``) computes exactly the chunks whose files are missing; a different spec is
 refused. Tuned rows need their gains in the spec: ``commands.sweep`` (``quadarm sweep``) tunes
 first when the spec has a ``[tune]`` section.
@@ -31,7 +31,7 @@ from tqdm import tqdm
 from mjx_quadarm.core import interrupt
 from mjx_quadarm.core.errors import SpecError
 from mjx_quadarm.core.outdir import check_writable
-from mjx_quadarm.sweep import hosts
+from mjx_quadarm.sweep import hosts, run_log
 from mjx_quadarm.sweep import program as P
 from mjx_quadarm.core.environment import compile_cache_dir
 from mjx_quadarm.sweep.plan import Chunk, check_out_for, plan_chunks, spec_hash
@@ -87,7 +87,19 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
             if mine and spec.has_tuned and spec.tuned_gains is None:
                 raise SpecError("tune: the spec's tuned rows need gains: give [sweep] gains, or run it with quadarm "
                                 "sweep (mjx_quadarm.commands.sweep), which tunes first")
-            steps_done, sim_time, n_programs = _run_chunks(spec, rows, mine, h, local, out, progress)
+
+            def log(event, **fields):
+                run_log.append(out, event, procs.index, procs.count, **fields)
+
+            log("started", spec=spec.name, config_hash=h, rows=len(rows), chunks=len(chunks), chunks_todo=len(mine),
+                devices=[f"{d.platform}:{d.device_kind}" for d in local], platform=local[0].platform)
+            try:
+                steps_done, sim_time, n_programs = _run_chunks(spec, rows, mine, h, local, out, progress, log)
+            except BaseException as e:
+                log("stopped", reason=type(e).__name__, message=str(e).splitlines()[0][:300] if str(e) else "")
+                raise
+            log("finished", seconds=time.perf_counter() - t_start, rollouts_computed=int(sum(len(c.rows) for c in mine)),
+                vehicle_steps=int(steps_done), simulating_s=sim_time, programs=n_programs)
         if procs.shared and procs.first:  # every chunk of the plan, whoever wrote it
             missing = len(chunks) - len(finished_chunks(out, chunks, h))
             if missing:
@@ -98,8 +110,9 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = N
                        n_programs)
 
 
-def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress: bool):
-    """Compile the program and run the chunks ``mine``: ``(steps, run seconds, programs compiled)``."""
+def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress: bool, log=lambda event, **f: None):
+    """Compile the program and run the chunks ``mine``: ``(steps, run seconds, programs compiled)``;
+    ``log(event, **fields)`` records the compile and each chunk (``run_log``)."""
     steps_done, sim_time, n_programs = 0, 0.0, 0
     n_todo = int(sum(len(c.rows) for c in mine))
     if mine:
@@ -121,6 +134,7 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
                f"{comp.batch}, {comp.compile_s:.1f} s)" if comp.new else
                f"{spec.name}: reusing this process's sweep program for the {spec.plant} plant (batch {comp.batch})")
         print(msg, file=sys.stderr, flush=True)
+        log("compiled", seconds=comp.compile_s if comp.new else 0.0, batch=comp.batch, new=bool(comp.new))
         bar.set_description(spec.name)
         try:
             for c in mine:
@@ -129,6 +143,8 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
                 n_steps = _run_chunk(comp, rows.loc[c.rows], spec, prov, out, c)
                 dt = time.perf_counter() - t0
                 steps_done, sim_time = steps_done + n_steps, sim_time + dt
+                log("chunk", chunk=int(c.index), rollouts=len(c.rows), batch=comp.batch, seconds=dt,
+                    vehicle_steps=int(n_steps), steps_per_s=n_steps / dt, rollouts_per_s=len(c.rows) / dt)
                 if not progress:  # a log line per chunk instead of the bar
                     print(f"chunk {c.index}: {len(c.rows)} rollouts, batch {comp.batch}, run {dt:.1f} s, "
                           f"{n_steps / dt:.3g} steps/s", file=sys.stderr, flush=True)
