@@ -243,6 +243,26 @@ def _cmd_heatmaps(args) -> int:
     return 0
 
 
+def _cmd_render(args) -> int:
+    from mjx_quadarm.analysis.render import render_run
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+        if not (16 <= w <= 4096 and 16 <= h <= 4096):
+            raise ValueError
+    except ValueError:
+        raise UsageError(f"size: {args.size!r} is not WIDTHxHEIGHT in pixels (16 to 4096)") from None
+    if not args.fps > 0 or (args.seconds is not None and not args.seconds > 0):
+        raise UsageError("fps: frames per second and --seconds must be positive")
+    frames = None if args.seconds is None else max(int(args.seconds * args.fps), 1)
+    try:
+        paths = render_run(args.dirs, args.out, fps=args.fps, width=w, height=h, max_frames=frames)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 def _cmd_report(args) -> int:
     from mjx_quadarm.analysis.compare import comparison
     from mjx_quadarm.analysis.report import write_report
@@ -428,6 +448,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder for table*.md and table*.csv")
     p.set_defaults(func=_cmd_tables)
 
+    p = sub.add_parser("render", help="a flight (quadarm run folders, side by side) rendered by MuJoCo to a GIF and PNG")
+    p.add_argument("dirs", nargs="+", help="quadarm run folders (several: side by side, one clock)")
+    p.add_argument("--out", required=True, help="output folder: flight.gif, its middle frame flight.png")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (default 20)")
+    p.add_argument("--seconds", type=float, default=None, help="render only the first this many seconds")
+    p.add_argument("--size", default="480x360", help="width x height of each panel in pixels (default 480x360)")
+    p.set_defaults(func=_cmd_render)
+
     p = sub.add_parser("heatmaps", help="robustness heatmaps and Monte-Carlo distributions of a sweep folder (PNG)")
     p.add_argument("dir", help="sweep folder")
     p.add_argument("--out", required=True, help="output folder for the PNG files")
@@ -492,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
     import mjx_quadarm
 
     mjx_quadarm.set_cpu_flags()  # where a run starts, before JAX does (SPEC section 9)
+    os.environ.setdefault("MUJOCO_GL", "egl")  # quadarm render's offscreen OpenGL, before MuJoCo picks one
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -10,6 +10,7 @@ import pytest
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):  # before any backend start
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering (tests/test_render.py), as quadarm sets it
 import mjx_quadarm  # noqa: E402
 
 mjx_quadarm.set_cpu_flags()  # the rest of SPEC section 9's flags, as a run sets them (the import sets none)
