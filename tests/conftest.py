@@ -41,7 +41,7 @@ def x64():
 FILE_SECONDS = {"test_windows.py": 750, "test_closed_loop.py": 450, "test_soa.py": 600, "test_tune.py": 500,
                 "test_multihost.py": 450, "test_plant_interface.py": 450, "test_faults.py": 420,
                 "test_model_plant.py": 330, "test_design.py": 260, "test_objective.py": 200, "test_user_plant.py": 200,
-                "test_same_numbers.py": 120, "test_sweep.py": 100, "test_api.py": 60, "test_model_vs_mujoco.py": 60}
+                "test_same_numbers.py": 120, "test_sweep.py": 100, "test_api.py": 60, "test_model_vs_mujoco.py": 60, "test_notebook.py": 250}
 
 
 def pytest_collection_modifyitems(config, items):
