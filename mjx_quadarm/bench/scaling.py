@@ -121,7 +121,7 @@ def scaling(spec: str | Path = DEFAULT_SPEC, layouts=None, out: str | Path = "re
 
 
 def _cpu() -> str:
-    from mjx_quadarm.bench.throughput import cpu_model
+    from mjx_quadarm.core.environment import cpu_model
 
     return cpu_model()
 

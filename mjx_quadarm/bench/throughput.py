@@ -18,28 +18,19 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import platform
 import re
 import time
 from pathlib import Path
 
 import numpy as np
 
+from mjx_quadarm.core.environment import cpu_model
+
 
 #: On a GPU: the latency floor of one vehicle, then the batch sizes of real work (a tuning fleet,
 #: the paper sweep) up to where the card is full.
 GPU_BATCHES = (1, 1024, 4096, 16384, 131072)
 CPU_BATCHES = (16, 64, 128)  # mcg batches of 256 deadlock XLA's CPU runtime here
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _bench_spec(plant: str):

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import json
 import os
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from mjx_quadarm.control.laws import MCGGains, SwingMode
+from mjx_quadarm.core.spec_fields import read_toml
 
 
 # ---------------------------------------------------------------------------------------------- gains files
@@ -58,12 +58,7 @@ def write_gains(path: str | os.PathLike, gains, mode: str, meta: dict | None = N
 def read_gains(path: str | os.PathLike, field: str = "gains"):
     """``(MCGGains, mode)`` from a gains TOML; ``ValueError`` naming the first bad field otherwise."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise ValueError(f"{field}: cannot read {path}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{field}: {path} is malformed TOML: {e}") from None
+    doc = read_toml(path, field)
     g = doc.get("gains")
     if not isinstance(g, dict):
         raise ValueError(f"{field}: {path} has no [gains] table")

@@ -30,7 +30,8 @@ def _version(name: str) -> str:
         return "not installed"
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -55,7 +56,7 @@ def info() -> dict[str, str]:
     return {
         "mjx_quadarm": __version__,
         "python": platform.python_version(),
-        "cpu": f"{_cpu_model()} ({usable_cores()} usable cores)",
+        "cpu": f"{cpu_model()} ({usable_cores()} usable cores)",
         "jax": jax.__version__,
         "jaxlib": _version("jaxlib"),
         "jax plugins": ", ".join(f"{p} {_version(p)}" for p in plugins) or "none (CPU only)",

@@ -98,6 +98,19 @@ def nonneg(x, path):
     return v
 
 
+def read_toml(path: str | Path, field: str) -> dict:
+    """A TOML file's document; ``SpecError`` in one line naming ``field`` if it cannot be read or parsed."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as e:
+        raise SpecError(f"{field}: cannot read {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{field}: {path} is malformed TOML: {e}") from None
+
+
 def read_spec_text(path: str | Path) -> str:
     """The text of a spec file; ``SpecError`` in one line if it cannot be read."""
     try:

@@ -15,6 +15,7 @@ from mjx_quadarm.control.gains_file import read_gains
 from mjx_quadarm.control.laws import VARIANTS, check_mode, default_gains, law_of
 from mjx_quadarm.core.numerics import precise
 from mjx_quadarm.core.outdir import check_writable
+from mjx_quadarm.core.spec_fields import read_toml
 from mjx_quadarm.core.provenance import provenance, write_parquet_atomic
 from mjx_quadarm.loop import metrics, montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.columns import Q_NAMES, U_NAMES, true_param_columns
@@ -40,18 +41,11 @@ def _choice(field: str, value, enum):
 def read_plant_config(plant: str, path: str | Path | None):
     """The plant's config from the ``[plant]`` table (and the plant's ``[sweep]`` keys) of the TOML file
     ``path``, its files read; the plant's defaults without a file. ``ValueError`` naming the field."""
-    import tomllib
-
     entry = PLANTS.get(plant)
     if path is None:
         return entry.config()
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise ValueError(f"plant-config: cannot read {path}: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"plant-config: {path} is not valid TOML: {e}") from None
+    doc = read_toml(path, "plant-config")
     table, sweep_table = doc.get("plant", {}), doc.get("sweep", {})
     if not isinstance(table, dict) or not isinstance(sweep_table, dict):
         raise ValueError(f"plant-config: {path}: [plant] and [sweep] must be tables")
