@@ -38,7 +38,7 @@ def x64():
 # Seconds each file's tests took in .ci/run on a 2-core AMD EPYC VM (fast and slow phases together;
 # the slowest tests' durations): pytest-xdist hands out whole files (--dist loadfile) in collection
 # order, so the longest go first and neither core waits alone at the end. A file not listed costs 0.
-FILE_SECONDS = {"test_windows.py": 750, "test_closed_loop.py": 450, "test_soa.py": 600, "test_tune.py": 500,
+FILE_SECONDS = {"test_windows.py": 750, "test_closed_loop.py": 450, "test_soa.py": 350, "test_tune.py": 500,
                 "test_multihost.py": 450, "test_plant_interface.py": 450, "test_faults.py": 420,
                 "test_model_plant.py": 330, "test_design.py": 260, "test_objective.py": 200, "test_user_plant.py": 200,
                 "test_same_numbers.py": 120, "test_sweep.py": 100, "test_api.py": 60, "test_model_vs_mujoco.py": 60, "test_notebook.py": 250}

@@ -73,7 +73,7 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     call of ``n_steps`` steps."""
     import jax
 
-    from mjx_quadarm.sweep.program import Program, monte_carlo
+    from mjx_quadarm.sweep.program import Program, compiler_options, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=n_steps, design_on=spec.design_on,
@@ -85,7 +85,8 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     from mjx_quadarm.core.numerics import precise
 
     with precise():
-        compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile()
+        compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile(
+            compiler_options(jax.devices()[0].platform, batching))
     t_compile = time.perf_counter() - t0
     return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile
 
@@ -192,11 +193,12 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int,
     import jax.numpy as jnp
 
     from mjx_quadarm.core.numerics import precise
-    from mjx_quadarm.sweep.program import BATCHINGS, Program, monte_carlo
+    from mjx_quadarm.sweep.program import BATCHINGS, Program, compiler_options, monte_carlo
 
     spec = _bench_spec(plant_name)
     prog = Program(plant, spec.noise_on, spec.gust_on, segment_steps=1, design_on=spec.design_on)
     batch_fn = BATCHINGS[batching]
+    options = compiler_options(jax.devices()[0].platform, batching)  # as the sweep compiles it
     mc = monte_carlo(spec)
     inp = jax.device_put(_inputs(batch, controller, 1000, mode))
     carry = jax.jit(jax.vmap(prog._init_one, in_axes=(None, 0)))(mc, inp)
@@ -213,8 +215,8 @@ def step_proxies(plant, plant_name: str, controller: str, mode: str, batch: int,
     state = jax.jit(jax.vmap(plant.expand))(pp, carry.plant)  # the full plant state the physics step takes
     with precise():
         c_closed = jax.jit(batch_fn(closed, in_axes=(0, 0, 0, 0, 0, None))).lower(
-            pp, model, inp.row, extras, carry, jnp.int32(10)).compile()
-        c_phys = jax.jit(batch_fn(physics)).lower(pp, state).compile()
+            pp, model, inp.row, extras, carry, jnp.int32(10)).compile(options)
+        c_phys = jax.jit(batch_fn(physics)).lower(pp, state).compile(options)
     return {"closed_loop": _proxies(c_closed, batch, nbytes(carry)),
             "physics_mjx": _proxies(c_phys, batch, nbytes(state))}
 

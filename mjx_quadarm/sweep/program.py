@@ -158,6 +158,15 @@ def with_design_gains(gains, ki_pos: float, alpha2_guard: float):
 BATCHINGS = {"vmap": jax.vmap, "soa": soa.vmap}
 
 
+def compiler_options(platform: str, batching: str) -> dict:
+    """XLA options of one compile (not process-wide): the element form on the CPU is compiled with
+    XLA's loop emitters instead of its MLIR fusion emitters, which spend most of that compile in
+    MLIR's inliner on its few very large fusions and run them slower (2 AMD EPYC cores, the
+    element-form test's sweep of 20 rows: compile 214 -> 113 s, run 61 -> 15 s; ``jax.vmap``'s
+    program compiles and runs the same either way, so it keeps the default; docs/performance.md)."""
+    return {"xla_cpu_use_fusion_emitters": False} if platform == "cpu" and batching == "soa" else {}
+
+
 #: Plants whose closed loop was measured faster in element form on a GPU (results/bench/NOTES.md);
 #: "auto" batches the others with ``jax.vmap`` until they are measured.
 SOA_PLANTS = frozenset({"model"})
@@ -314,7 +323,8 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
                 prog.carry_shape(mc, args))
             k0 = jax.ShapeDtypeStruct((), np.int32)
             with precise():
-                fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile()
+                fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile(
+                    compiler_options(devices[0].platform, batching))
             hit = _COMPILED[key] = (fn, prog)
         fn, prog = hit
         ma = fn.memory_analysis()  # per device for a sharded program
