@@ -255,11 +255,21 @@ def _cmd_render(args) -> int:
     if not args.fps > 0 or (args.seconds is not None and not args.seconds > 0):
         raise UsageError("fps: frames per second and --seconds must be positive")
     frames = None if args.seconds is None else max(int(args.seconds * args.fps), 1)
+    options = dict(fps=args.fps, width=w, height=h, max_frames=frames)
+    if args.row and len(args.dirs) != 1:
+        raise UsageError(f"row: --row takes one sweep folder, got {len(args.dirs)} folders")
     try:
-        paths = render_run(args.dirs, args.out, fps=args.fps, width=w, height=h, max_frames=frames)
+        if args.row:
+            from mjx_quadarm.analysis.render import render_rows
+
+            paths = render_rows(args.dirs[0], args.row, args.out, **options)
+        else:
+            paths = render_run(args.dirs, args.out, **options)
     except ValueError as e:
         raise UsageError(str(e)) from None
     print("wrote " + ", ".join(str(p) for p in paths))
+    if not any(p.suffix == ".mp4" for p in paths):
+        print('no MP4: its writer is not installed (pip install -e ".[video]": imageio and its ffmpeg)')
     return 0
 
 
@@ -281,84 +291,13 @@ def _cmd_report(args) -> int:
     return 0
 
 
-def _ints(text: str, field: str) -> tuple[int, ...]:
+def _cmd_bench(args) -> int:
+    from mjx_quadarm.bench import command
+
     try:
-        vals = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise UsageError(f"{field}: expected comma-separated integers, got {text!r}") from None
-    if not vals or any(v < 1 for v in vals):
-        raise UsageError(f"{field}: expected positive integers, got {text!r}")
-    return vals
-
-
-def _cmd_scaling(args) -> int:
-    from mjx_quadarm.bench import scaling
-    from mjx_quadarm.core.errors import SpecError
-    from mjx_quadarm.sweep.spec import load
-
-    layouts = [x.strip() for x in args.layouts.split(",") if x.strip()] if args.layouts else None
-    try:
-        load(args.scaling_spec)  # a bad spec is one line here, not in every child
-        for lay in layouts or []:
-            scaling.parse_layout(lay)
-        df = scaling.scaling(args.scaling_spec, layouts, args.out)
+        return command.run(args)
     except SpecError as e:
         raise UsageError(str(e)) from None
-    cols = ["layout", "rollouts", "wall_s", "compile_s", "simulating_s", "rollouts_per_s_wall", "steps_per_s_wall",
-            "steps_per_s_simulating"]
-    print(format_table(df[cols]))
-    print(f"wrote {args.out}/scaling.parquet, scaling.png")
-    return 0
-
-
-def _cmd_bench(args) -> int:
-    from mjx_quadarm.bench import throughput as bench
-    from mjx_quadarm.sweep.engine import enable_compile_cache
-    from mjx_quadarm.control.laws import check_mode, law_of
-    from mjx_quadarm.plant.registry import default_plants
-
-    if args.scaling:
-        return _cmd_scaling(args)
-
-    plants = tuple(p.strip() for p in args.plants.split(",") if p.strip())
-    for p in plants:
-        known = default_plants()  # a user's MJCF is benched by its sweep
-        if p not in known:
-            raise UsageError(f"plants: unknown plant {p!r}; choose from {', '.join(known)}")
-    try:
-        law_of(args.controller)
-        check_mode(args.controller, args.mode)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    batches = _ints(args.batches, "batches") if args.batches else None
-    cpu_batches = _ints(args.cpu_batches, "cpu-batches") if args.cpu_batches else None
-    proxy_batches = _ints(args.proxy_batches, "proxy-batches") if args.proxy_batches else None
-    batchings = tuple(b.strip() for b in args.batching.split(",") if b.strip()) if args.batching else None
-    from mjx_quadarm.sweep.program import BATCHINGS
-
-    for b in batchings or ():
-        if b not in BATCHINGS:
-            raise UsageError(f"batching: unknown batching {b!r}; choose from {', '.join(BATCHINGS)}")
-    for name in ("steps", "cpu_steps", "repeats", "workers", "gradient_steps"):
-        v = getattr(args, name)
-        if v is not None and v < 1:
-            raise UsageError(f"{name.replace('_', '-')}: must be a positive integer, got {v}")
-    enable_compile_cache()
-    df = bench.bench(plants, batches, args.controller, args.mode, args.steps, args.repeats, not args.no_cpu_baseline,
-                     cpu_batches, args.cpu_steps, args.workers, args.out, proxies_only=args.proxies_only,
-                     proxy_batches=proxy_batches, gradient=args.gradient, gradient_steps=args.gradient_steps,
-                     batchings=batchings)
-    per_batch, best = bench.ratios(df)
-    print(format_table(df[["kind", "plant", "batching", "batch", "n_steps", "steps_per_s", "us_per_step", "compile_s",
-                           "workers"]]))
-    print()
-    print(format_table(bench.proxy_table(df)))
-    print()
-    print(format_table(per_batch))
-    print()
-    print(format_table(best))
-    print(f"\n{df['device'].iloc[0]} | {df['cpu'].iloc[0]} ({df['n_cpu'].iloc[0]} cores) | wrote {args.out}")
-    return 0
 
 
 def _max_seconds(p) -> None:
@@ -449,8 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_tables)
 
     p = sub.add_parser("render", help="a flight (quadarm run folders, side by side) rendered by MuJoCo to a GIF and PNG")
-    p.add_argument("dirs", nargs="+", help="quadarm run folders (several: side by side, one clock)")
-    p.add_argument("--out", required=True, help="output folder: flight.gif, its middle frame flight.png")
+    p.add_argument("dirs", nargs="+", help="quadarm run folders (several: side by side, one clock), or one sweep "
+                                           "folder with --row")
+    p.add_argument("--row", type=int, action="append", default=None,
+                   help="a row of the sweep folder DIR, flown again as the sweep flew it (its Monte-Carlo vehicle, "
+                        "noise, gains); repeat it for rows side by side")
+    p.add_argument("--out", required=True, help="output folder: flight.gif, its middle frame flight.png, flight.mp4")
     p.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (default 20)")
     p.add_argument("--seconds", type=float, default=None, help="render only the first this many seconds")
     p.add_argument("--size", default="480x360", help="width x height of each panel in pixels (default 480x360)")
@@ -468,35 +411,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="closed-loop steps/s vs batch size, physics-only MJX and a MuJoCo-C CPU baseline")
-    p.add_argument("--plants", default="tendon,rigid,model", help="comma-separated plants (default: tendon,rigid,model)")
-    p.add_argument("--gradient", action="store_true",
-                   help="also time the tuner's reverse-mode gradient (two windows of --gradient-steps per vehicle)")
-    p.add_argument("--gradient-steps", type=int, default=200, help="steps per gradient window (default 200)")
-    p.add_argument("--batches", default=None, help="comma-separated batch sizes (default: 1k..256k on GPU, 16,64,128 "
-                                                   "on CPU)")
-    p.add_argument("--steps", type=int, default=None, help="steps per timed rollout (default 1000 GPU, 200 CPU)")
-    p.add_argument("--repeats", type=int, default=2, help="timed calls per point; the best is kept")
-    p.add_argument("--controller", default="mcg", help="pd | mcg")
-    p.add_argument("--mode", default="coop", help="swing mode of mcg (default coop)")
-    p.add_argument("--cpu-batches", default=None, help="vehicles of the MuJoCo-C baseline (default 1024 GPU, 64 CPU)")
-    p.add_argument("--cpu-steps", type=int, default=100, help="steps of the MuJoCo-C baseline")
-    p.add_argument("--workers", type=int, default=None, help="baseline worker processes (default: one per core)")
-    p.add_argument("--no-cpu-baseline", action="store_true", help="skip the MuJoCo-C baseline")
-    p.add_argument("--proxies-only", action="store_true",
-                   help="record the cost proxies of each step (flops, bytes, fusions per vehicle-step) without timing")
-    p.add_argument("--scaling", action="store_true",
-                   help="instead: one sweep (--scaling-spec) run by several process x device layouts, side by side "
-                        "(scaling.parquet and .png)")
-    p.add_argument("--scaling-spec", default="sweeps/scaling.toml",
-                   help="the sweep of --scaling (default sweeps/scaling.toml: quick.toml in 4 chunks)")
-    p.add_argument("--layouts", default=None,
-                   help="layouts of --scaling: PxD (processes x CPU devices) or gpu, comma-separated "
-                        "(default 1x1,1xN,Nx1 for N usable cores, and gpu if there is one)")
-    p.add_argument("--proxy-batches", default=None,
-                   help="comma-separated batches whose proxies are recorded (default: all on CPU, the smallest on GPU)")
-    p.add_argument("--batching", default=None,
-                   help="comma-separated batchings measured side by side: vmap, soa (default: both on GPU, vmap on CPU)")
-    p.add_argument("--out", default="results/bench", help="output folder (default results/bench)")
+    from mjx_quadarm.bench.command import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=_cmd_bench)
     return parser
 

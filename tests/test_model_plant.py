@@ -85,10 +85,12 @@ def test_the_model_plant_flies_the_rigid_plants_trajectories_and_a_planted_error
     assert not bad.passed and bad.figure > 100 * ok.bound, bad
 
 
-@pytest.mark.slow  # compiles the sweep program on both plants
+@pytest.mark.slow  # compiles the sweep program on both plants, and a replay of one row
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # JAX's warning at imageio's fork-exec of ffmpeg
 def test_a_sweep_on_the_model_plant_gives_the_rigid_plants_rows(tmp_path):
     """Perturbed truth, sensor noise and a gust act on the model plant as on the rigid one: a Monte-Carlo
-    sweep's rows agree within the float32 spread (row_tolerance), and say which plant they came from."""
+    sweep's rows agree within the float32 spread (row_tolerance), and say which plant they came from.
+    A row of it rendered with ``--row`` is flown again to the same metrics."""
     from mjx_quadarm.sweep import engine, spec
     from test_sweep import MC_SPEC
 
@@ -102,6 +104,26 @@ def test_a_sweep_on_the_model_plant_gives_the_rigid_plants_rows(tmp_path):
     bad = row_tolerance.mismatches(rows["rigid"], rows["model"], ["row"],
                                    row_tolerance.NOT_RESULTS | {"plant", "config_hash", "tendon_stretch_max"})
     assert not bad, "\n".join(bad[:20])
+
+    # a row flown again (quadarm render DIR --row N): its Monte-Carlo vehicle, noise and gust as the sweep
+    # flew them, so its metrics are the stored row's; another seed's stored row at the same point is not
+    import pandas as pd
+
+    from mjx_quadarm import cli
+    from mjx_quadarm.sweep.replay import metrics_agree
+
+    m = rows["model"]
+    row = int(m[(m["seed"] == 1) & (m["m_p"] == 0.5)]["row"].iloc[0])
+    other = m[(m["seed"] == 0) & (m["m_p"] == 0.5)].iloc[0]
+    assert cli.main(["render", str(tmp_path / "model"), "--row", str(row), "--out", str(tmp_path / "r"),
+                     "--fps", "2", "--seconds", "2", "--size", "96x72"]) == 0
+    run = tmp_path / "r" / "rows" / f"row-{row}"
+    assert metrics_agree(run) == {}, metrics_agree(run)
+    again = pd.read_parquet(run / "metrics.parquet").iloc[0]
+    assert not np.isclose(again["replay_rms_error_m"], other["rms_error_m"], rtol=1e-3)
+    ts = pd.read_parquet(run / "timeseries.parquet")
+    assert ts["t"].iloc[-1] == pytest.approx(again["horizon_s"], abs=0.011)
+    assert {"flight.gif", "flight.png", "flight.mp4"} <= {p.name for p in (tmp_path / "r").iterdir()}
 
 
 def test_the_written_out_cholesky_solves_the_mass_matrix_as_lapack_does(x64):

@@ -25,6 +25,7 @@ def _run_folder(path, controller, mode, swing):
     return path
 
 
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # JAX's warning at imageio's fork-exec of ffmpeg
 def test_a_flight_renders_side_by_side_frames_that_are_not_blank_and_move(tmp_path, capsys):
     from PIL import Image
 
@@ -44,6 +45,14 @@ def test_a_flight_renders_side_by_side_frames_that_are_not_blank_and_move(tmp_pa
     moved = (np.abs(frames[0] - frames[-1]).max(axis=2) > 30).sum()
     assert moved > 100, moved  # pixels that changed between the first and last frame (payload, trace, clock)
     assert (tmp_path / "r" / "flight.png").exists()
+    # the MP4 (the test extra installs its writer): the same frames, H.264 at the same rate
+    import imageio.v3 as iio
+
+    video = iio.imread(tmp_path / "r" / "flight.mp4", plugin="FFMPEG").astype(float)
+    assert video.shape == (5, 120, 320, 3) and iio.immeta(tmp_path / "r" / "flight.mp4", plugin="FFMPEG")["fps"] == 5
+    assert all(np.abs(v - f).mean() < 6 for v, f in zip(video, frames))  # lossy, but the GIF's pictures (~2)
+    changed = lambda a, b: int((np.abs(a - b).max(axis=2) > 30).sum())  # noqa: E731
+    assert changed(video[-1], frames[-1]) < changed(video[-1], frames[0])  # in the GIF's order
     assert cli.main(["render", str(tmp_path / "none"), "--out", str(tmp_path / "r2")]) == 2
     assert "dir:" in capsys.readouterr().err
     assert cli.main(["render", str(a), "--out", str(tmp_path / "r3"), "--size", "big"]) == 2
@@ -55,3 +64,17 @@ def test_a_plant_without_an_mjcf_to_draw_is_one_line(tmp_path, capsys):
                    "k_coup": 0.0}]).to_parquet(a / "metrics.parquet")
     assert cli.main(["render", str(a), "--out", str(tmp_path / "r")]) == 2
     assert "rendering a 'dragged' plant is not supported" in capsys.readouterr().err
+
+
+def test_a_row_that_is_not_there_is_one_line(tmp_path, capsys):
+    """``--row``: one sweep folder, a computed row; each mistake one line naming the field (exit 2)."""
+    sweep = tmp_path / "sweep"
+    (sweep / "rows").mkdir(parents=True)
+    (sweep / "spec.toml").write_text("[sweep]\nname = \"s\"\n")
+    pd.DataFrame({"row": [0, 1]}).to_parquet(sweep / "rows" / "chunk-00000.parquet")
+    assert cli.main(["render", str(sweep), "--row", "7", "--out", str(tmp_path / "r")]) == 2
+    assert "row: 7 is not a computed row" in capsys.readouterr().err
+    assert cli.main(["render", str(sweep), str(sweep), "--row", "0", "--out", str(tmp_path / "r")]) == 2
+    assert "row: --row takes one sweep folder" in capsys.readouterr().err
+    assert cli.main(["render", str(tmp_path), "--row", "0", "--out", str(tmp_path / "r")]) == 2
+    assert "is not a sweep folder" in capsys.readouterr().err

@@ -6,13 +6,15 @@ payload at the cable's end; the model plant is drawn on the rigid plant's MJCF, 
 with the reference path (thin grey) and the payload's trace so far (orange) drawn into the scene.
 Several folders side by side (``render_run(folders=[a, b])``) share one camera and one clock, so
 pd against mcg/coop is one picture. Offscreen: ``MUJOCO_GL`` is ``egl`` unless set (EGL runs on a
-GPU or, through Mesa, on a CPU; ``osmesa`` where EGL is missing). GIF through Pillow; MP4 as well
-when ``imageio`` with its ffmpeg plugin is installed.
+GPU or, through Mesa, on a CPU; ``osmesa`` where EGL is missing). GIF through Pillow; MP4 (H.264)
+as well through ``imageio`` and the ffmpeg binary of ``imageio-ffmpeg`` where they are installed
+(``pip install -e ".[video]"``; the ``test`` extra brings them, so CI writes and reads one).
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -145,7 +147,8 @@ def _label(row) -> str:
     from mjx_quadarm.analysis.plots import variant
 
     k = float(row["k_coup"]) if str(row["mode"]) not in ("none", "") else None
-    return f"{variant(str(row['controller']), str(row['mode']), k)} ({row['plant']} plant)"
+    where = f", row {int(row['row'])}, seed {int(row['seed'])}" if "replayed_from" in row else ""  # a sweep's row
+    return f"{variant(str(row['controller']), str(row['mode']), k)} ({row['plant']} plant{where})"
 
 
 def _caption(frames, times, labels, width):
@@ -169,11 +172,36 @@ def write_gif(frames, path: Path, fps: float):
                    optimize=True)
 
 
+def video_writer_available() -> bool:
+    """Whether MP4s can be written: imageio and its ffmpeg binary (``pip install -e ".[video]"``)."""
+    try:
+        import imageio.v3  # noqa: F401
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
+        return False
+    return True
+
+
+def write_mp4(frames, path: Path, fps: float):
+    """H.264 (yuv420p, which needs even sizes: an odd row or column is repeated) through imageio's ffmpeg."""
+    import imageio.v3 as iio
+
+    frames = np.asarray(frames)
+    pad = ((0, 0), (0, frames.shape[1] % 2), (0, frames.shape[2] % 2), (0, 0))
+    if any(p[1] for p in pad):
+        frames = np.pad(frames, pad, mode="edge")
+    with warnings.catch_warnings():  # JAX warns at every fork; imageio's is a fork-exec of ffmpeg, which is safe
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1, plugin="FFMPEG")
+
+
 def render_run(folders, out: str | Path, fps: float = 25.0, width: int = 480, height: int = 360,
                max_frames: int | None = None, name: str = "flight") -> list[Path]:
     """Python API of ``quadarm render``: the run folders side by side into the folder ``out`` as
-    ``NAME.gif`` (and ``NAME.mp4`` when imageio's ffmpeg plugin is there) and its middle frame as
-    ``NAME.png``; returns the paths written."""
+    ``NAME.gif``, ``NAME.mp4`` (where imageio and its ffmpeg are installed: the ``video`` extra) and
+    its middle frame as ``NAME.png``; returns the paths written."""
     from PIL import Image
 
     folders = [Path(f) for f in ([folders] if isinstance(folders, (str, Path)) else folders)]
@@ -185,11 +213,18 @@ def render_run(folders, out: str | Path, fps: float = 25.0, width: int = 480, he
     paths = [out]
     Image.fromarray(frames[len(frames) // 2]).save(out.with_suffix(".png"))
     paths.append(out.with_suffix(".png"))
-    try:
-        import imageio.v3 as iio
-
-        iio.imwrite(out.with_suffix(".mp4"), frames, fps=fps)
+    if video_writer_available():
+        write_mp4(frames, out.with_suffix(".mp4"), fps)
         paths.append(out.with_suffix(".mp4"))
-    except Exception:  # noqa: BLE001 (imageio or its ffmpeg plugin missing: the GIF is the result)
-        pass
     return paths
+
+
+def render_rows(folder: str | Path, rows, out: str | Path, **options) -> list[Path]:
+    """Rows of a sweep folder flown again (``sweep.replay.replay_row``: their Monte-Carlo vehicles,
+    noise and gains, as the sweep flew them) into ``out/rows/row-N`` and drawn side by side by
+    ``render_run`` (``options``: its fps, size, frames, name); returns the paths it wrote."""
+    from mjx_quadarm.sweep.replay import replay_row
+
+    out = Path(out)
+    runs = [replay_row(folder, row, out / "rows" / f"row-{row}") for row in rows]
+    return render_run(runs, out, **options)
