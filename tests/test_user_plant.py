@@ -169,9 +169,11 @@ def test_the_test_vehicle_flies_a_sweep(tmp_path):
 
 
 @pytest.mark.slow  # one rollout program of the user plant: about 1 min on 2 cores
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # JAX's warning at imageio's fork-exec of ffmpeg
 def test_quadarm_run_flies_the_users_plant_from_its_spec(tmp_path, capsys):
     """``quadarm run --plant mjcf --plant-config SPEC``: the spec's [plant] table (file, map) builds
-    the plant, the row's mass and length go into it; without the file it is one line, exit 2."""
+    the plant, the row's mass and length go into it; without the file it is one line, exit 2; the
+    run renders on the user's MJCF."""
     from mjx_quadarm import cli
 
     base = ["run", "--scenario", "step", "--controller", "mcg", "--mode", "coop", "--mass", "0.3", "--length", "1.0",
@@ -184,3 +186,10 @@ def test_quadarm_run_flies_the_users_plant_from_its_spec(tmp_path, capsys):
     assert row["rms_error_m"] < 0.3 and row["tendon_stretch_max"] > 2e-3  # the file's spring cable
     ts = pd.read_parquet(tmp_path / "run" / "timeseries.parquet")
     assert np.isfinite(ts["z_payload"]).all() and abs(ts["cable_length"].iloc[-1] - 1.0) < 0.02
+    # quadarm render draws it from the user's own MJCF (the run's plant.json names the spec)
+    assert cli.main(["render", str(tmp_path / "run"), "--out", str(tmp_path / "r"), "--fps", "2", "--seconds", "2",
+                     "--size", "96x72"]) == 0
+    from PIL import Image
+
+    frame = np.asarray(Image.open(tmp_path / "r" / "flight.png").convert("RGB"), dtype=float)
+    assert frame.shape == (72, 96, 3) and frame.std() > 10

@@ -2,7 +2,8 @@
 
 It draws a ``quadarm run`` folder (``timeseries.parquet`` at 100 Hz and ``metrics.parquet``): each
 frame puts the recorded 10-DOF state into the plant's MJCF (``q10_to_mj``: the tendon plant's
-payload at the cable's end; the model plant is drawn on the rigid plant's MJCF, the same bodies),
+payload at the cable's end; the model plant is drawn on the rigid plant's MJCF, the same bodies;
+the user's MJCF plant on its own file, rebuilt from the run's ``plant.json``),
 with the reference path (thin grey) and the payload's trace so far (orange) drawn into the scene.
 Several folders side by side (``render_run(folders=[a, b])``) share one camera and one clock, so
 pd against mcg/coop is one picture. Offscreen: ``MUJOCO_GL`` is ``egl`` unless set (EGL runs on a
@@ -53,16 +54,28 @@ def _read(folder: Path):
     return ts, row
 
 
-def _plant_for(row):
-    """The MJX plant whose MJCF draws the row's vehicle (the model plant on the rigid one's)."""
+def _plant_for(row, folder: Path):
+    """The MJX plant whose MJCF draws the row's vehicle (the model plant on the rigid one's; the
+    user's MJCF plant from the config file its run recorded in ``plant.json``)."""
     from mjx_quadarm.model.params import nominal_params
     from mjx_quadarm.plant.registry import make_plant
+    from mjx_quadarm.sweep.one_run import read_plant_file
 
     kind = str(row["plant"])
-    if kind not in ("tendon", "rigid", "model"):
-        raise SpecError(f"dir: rendering a {kind!r} plant is not supported (tendon, rigid and model are)")
     params = nominal_params(float(row["m_p"]), float(row["l_p"]))
-    return make_plant("rigid" if kind == "model" else kind, params), params
+    if kind in ("tendon", "rigid", "model"):
+        return make_plant("rigid" if kind == "model" else kind, params), params
+    try:
+        recorded = read_plant_file(folder)
+    except (OSError, ValueError, KeyError) as e:
+        raise SpecError(f"dir: {folder}'s plant.json does not build its plant ({str(e).splitlines()[0]})") from None
+    if recorded is None or recorded[0] != kind:
+        raise SpecError(f"dir: rendering a {kind!r} plant is not supported without its run's plant.json (quadarm run "
+                        f"writes it)")
+    plant = make_plant(kind, params, config=recorded[1])
+    if not hasattr(plant, "mj_model") or not hasattr(plant, "q10_to_mj"):
+        raise SpecError(f"dir: rendering a {kind!r} plant is not supported (it has no MJCF to draw)")
+    return plant, params
 
 
 def _qpos(plant, params, q):
@@ -103,7 +116,7 @@ def render_frames(folders, fps: float = 25.0, width: int = 480, height: int = 36
     runs = []
     for f in folders:
         ts, row = _read(f)
-        plant, params = _plant_for(row)
+        plant, params = _plant_for(row, Path(f))
         runs.append((ts, row, plant, _qpos(plant, params, ts[list(Q_NAMES)].to_numpy())))
     t_end = min(float(ts["t"].iloc[-1]) for ts, *_ in runs)
     times = np.arange(0.0, t_end + 1e-9, 1.0 / fps)

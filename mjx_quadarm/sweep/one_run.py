@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -116,7 +117,8 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
     """Python API of ``quadarm run``: simulate one vehicle and return ``(metrics_row, timeseries)``.
 
     Writes ``out/metrics.parquet`` (one row, SPEC section 8 columns), ``out/timeseries.parquet``
-    (100 Hz) and ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
+    (100 Hz), ``out/plant.json`` (the plant and its config file: ``quadarm render`` rebuilds it) and
+    ``out/run.png`` when ``out`` is given. ``speed`` defaults per scenario
     (``scenarios.default_speed``). ``k_coup`` has no effect in mode ``none``. ``horizon_s``
     stops the run early (default: the end of the scenario's evaluation window, which it then cuts).
     ``controller="tuned"`` with ``gains`` (a gains TOML from ``quadarm tune``) runs the mcg law
@@ -189,11 +191,32 @@ def run(scenario: str, controller: str, mode: str | None = "none", k_coup: float
         out = Path(out)
         write_parquet_atomic(pd.DataFrame([full]), out / "metrics.parquet")
         write_parquet_atomic(ts, out / "timeseries.parquet")
+        write_plant_file(out, plant_kind, plant_config)
         if plot:
             title = (f"{scenario}: {controller}/{mode}, k_coup={k_coup:g}, m_p={mass:g} kg, "
                      f"l_p={length:g} m, v={sp.speed:.3g} m/s, {plant_kind} plant — status {row['status']}")
             plot_run(ts, title, out / "run.png")
     return full, ts
+
+
+PLANT_FILE = "plant.json"  # a run folder's plant and its config file, for what draws it again (quadarm render)
+
+
+def write_plant_file(out: Path, plant: str, plant_config: str | Path | None) -> Path:
+    """``out/plant.json``: the plant's name and its config file's absolute path (``None``: the defaults)."""
+    path = Path(out) / PLANT_FILE
+    config = None if plant_config is None else str(Path(plant_config).resolve())
+    path.write_text(json.dumps({"plant": str(plant), "plant_config": config}) + "\n")
+    return path
+
+
+def read_plant_file(out: Path):
+    """The plant a run folder flew, built from ``plant.json`` (``None`` when the folder has none)."""
+    path = Path(out) / PLANT_FILE
+    if not path.is_file():
+        return None
+    doc = json.loads(path.read_text())
+    return doc["plant"], read_plant_config(doc["plant"], doc["plant_config"])
 
 
 def effective_window(scenario, sp, horizon_s: float | None = None):

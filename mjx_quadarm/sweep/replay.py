@@ -25,7 +25,7 @@ from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.loop.closed_loop import sample_observer
 from mjx_quadarm.sweep import program as P
 from mjx_quadarm.sweep.loading import load_inputs
-from mjx_quadarm.sweep.one_run import RECORD_EVERY, timeseries_frame
+from mjx_quadarm.sweep.one_run import RECORD_EVERY, timeseries_frame, write_plant_file
 from mjx_quadarm.sweep.plan import spec_hash
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.spec import load
@@ -75,6 +75,7 @@ def replay_row(folder: str | Path, row: int, out: str | Path) -> Path:
     out = Path(out)
     write_parquet_atomic(pd.DataFrame([kept]), out / "metrics.parquet")
     write_parquet_atomic(ts.iloc[: n_active // RECORD_EVERY + 1], out / "timeseries.parquet")
+    write_plant_file(out, str(spec.plant), source)  # what draws it again builds the plant from it
     return out
 
 
