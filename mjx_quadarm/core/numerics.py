@@ -40,7 +40,12 @@ def float64(enabled: bool = True):
     same dtypes, got float32, float64", raised while batching a control-flow branch of the loop's
     scan): JAX reused a branch traced under float64. ``jax.clear_caches()`` on leaving the scope
     avoids it (later programs compile again; the persistent compilation cache still serves them).
-    The float64 checks of ``quadarm validate`` and the tests' ``x64`` fixture run in this."""
+    The same happens the other way (a float32 trace reused inside the float64 scope: "got float64,
+    float32" in the tuner's loss after float32 tests in the same process, seen once in CI), so the
+    caches are cleared on entering too. The float64 checks of ``quadarm validate`` and the tests'
+    ``x64`` fixture run in this."""
+    if enabled:
+        jax.clear_caches()
     try:
         with jax.enable_x64(enabled):
             yield
