@@ -35,14 +35,20 @@ def x64():
         yield
 
 
-# Seconds each file's tests took in .ci/run on a 2-core AMD EPYC VM (fast and slow phases together;
-# the slowest tests' durations): pytest-xdist hands out whole files (--dist loadfile) in collection
-# order, so the longest go first and neither core waits alone at the end. A file not listed costs 0.
-FILE_SECONDS = {"test_windows.py": 750, "test_closed_loop.py": 450, "test_soa.py": 350, "test_tune.py": 500,
-                "test_multihost.py": 450, "test_plant_interface.py": 450, "test_faults.py": 420,
-                "test_model_plant.py": 330, "test_design.py": 260, "test_objective.py": 200, "test_user_plant.py": 200,
-                "test_same_numbers.py": 120, "test_sweep.py": 100, "test_api.py": 60, "test_model_vs_mujoco.py": 60, "test_notebook.py": 250}
+# Seconds each file's tests took in .ci/run on a 2-core AMD EPYC VM, per phase (the fast phase's README
+# command and the slow phase's ``-m slow``; from the logs' longest tests, less what a later change
+# cut): pytest-xdist hands out whole files (--dist loadfile) in collection order, so the longest go
+# first and neither core waits alone at the end. A file not listed costs 0.
+FAST_SECONDS = {"test_multihost.py": 350, "test_faults.py": 190, "test_user_plant.py": 80, "test_design.py": 70,
+                "test_model_vs_mujoco.py": 65, "test_plant_interface.py": 60, "test_same_numbers.py": 55,
+                "test_versions.py": 50, "test_controllers.py": 45, "test_api.py": 35, "test_plant_options.py": 32}
+SLOW_SECONDS = {"test_windows.py": 430, "test_plant_interface.py": 370, "test_sweep.py": 275, "test_soa.py": 280,
+                "test_model_plant.py": 260, "test_tune.py": 250, "test_notebook.py": 210, "test_closed_loop.py": 200,
+                "test_faults.py": 190, "test_user_plant.py": 180, "test_plant.py": 155, "test_design.py": 150,
+                "test_multihost.py": 135, "test_sysid.py": 110, "test_registry.py": 90, "test_objective.py": 60,
+                "test_estimation.py": 55, "test_model_vs_mujoco.py": 50, "test_cli.py": 40, "test_plant_options.py": 36}
 
 
 def pytest_collection_modifyitems(config, items):
-    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))  # stable: a file's own order kept
+    seconds = SLOW_SECONDS if (config.getoption("markexpr", "") or "").strip() == "slow" else FAST_SECONDS
+    items.sort(key=lambda item: -seconds.get(item.path.name, 0))  # stable: a file's own order kept

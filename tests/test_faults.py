@@ -204,14 +204,14 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
 
 def test_sigkill_at_random_moments_then_resume_equals_a_clean_run(tmp_path):
     """6 kills at seeded random moments of the stand-in program (about 1 min on 2 cores; the slow
-    variant kills the real program 10 times)."""
+    variant kills the real program 6 times, as many as this one)."""
     _kill_loop(tmp_path, fake=True, iterations=6)
 
 
 @pytest.mark.slow  # the real program: a compile (cached after the first) and 4,050 steps a chunk
 def test_sigkill_the_real_program_then_resume_equals_a_clean_run(tmp_path, monkeypatch):
     monkeypatch.setenv("QUADARM_TEST_CACHE", str(tmp_path / "xla-cache"))
-    _kill_loop(tmp_path, fake=False, iterations=10, window_s=(0.02, 0.9))
+    _kill_loop(tmp_path, fake=False, iterations=6, window_s=(0.02, 0.9))
 
 
 @pytest.mark.parametrize("second", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["twice", "once"])

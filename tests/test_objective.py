@@ -69,7 +69,10 @@ def test_window_loss_gradient_matches_central_differences(x64):
     sp = TR.ScenarioParams(jnp.float64(1.5), jnp.float64(3.0))
     f = lambda r: loss(r, template, p, p.vehicle, sp)  # noqa: E731
     raw0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), T.from_gains(T.project(template, V), V))
-    vg = jax.jit(jax.value_and_grad(f, has_aux=True))
+    # run a few times only: compiled with XLA's loop emitters on the CPU, ~20 % quicker to compile
+    # and slower to run (tune.windows.compiler_options has the figures)
+    options = {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
+    vg = jax.jit(jax.value_and_grad(f, has_aux=True)).lower(raw0).compile(compiler_options=options)
     (value, terms), grads = vg(raw0)
     flat = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(grads)])
     assert np.all(np.isfinite(flat)) and np.any(flat != 0) and np.all(np.isfinite(np.asarray(terms)))

@@ -19,6 +19,7 @@ from mjx_quadarm.sweep import spec as S
 
 V = jax.tree_util.tree_map(np.asarray, __import__("mjx_quadarm.model.params", fromlist=["x"]).nominal_vehicle())
 RAW = T.from_gains(T.project(C.mcg_gains(0.5), V), V)
+REFERENCE_OPTIONS = {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
 
 
 def _grads(n, value=1.0):
@@ -172,6 +173,16 @@ def test_tune_spec_gradient_reanchoring_and_front():
             S.parse(TUNE.format(extra=extra))
 
 
+def _compiled(program: str, f, *args):
+    """``f`` compiled for ``args`` as the tuner compiles its ``program`` (``windows.compiler_options``);
+    ``program="reference"``: a test's own reference, run once, compiled with XLA's loop emitters
+    (about 20 % quicker to compile on the CPU, slower to run: what a program run once wants)."""
+    from mjx_quadarm.tune.windows import compiler_options
+
+    options = REFERENCE_OPTIONS if program == "reference" else compiler_options(jax.default_backend(), program)
+    return jax.jit(f).lower(*args).compile(compiler_options=options)
+
+
 @pytest.mark.slow  # two CPU compiles of the closed loop's gradient (on the model plant, the tuner's default)
 def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     """At the anchoring gains, all windows side by side give the sequential truncated loss and
@@ -193,12 +204,15 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
     fleet = make_fleet(nom.vehicle, nom.actuator, [0.24, 0.4], [1.15, 0.8], [scen] * 2, [1.5] * 2,
                        [float(sp.accel)] * 2, [0, 1], 1, mc.Perturbation())
     w = jnp.asarray([10.0, 1.0, 0.01, 100.0])
-    e = jax.jit(win.reverse)(raw0, w, fleet, jax.jit(win.anchors)(raw0, fleet))
+    anchors = _compiled("anchors", win.anchors, raw0, fleet)(raw0, fleet)
+    e = _compiled("reverse", win.reverse, raw0, w, fleet, anchors)(raw0, w, fleet, anchors)
     loss = T.make_window_loss(plant, "coop", "figure8", 50, 3, T.LossWeights(10.0, 1.0, 0.01, 100.0),
                               start_steps=150, param_model=ref)
-    vg = jax.jit(jax.value_and_grad(lambda r, pp, m, s: loss(r, tmpl, pp, m, s), has_aux=True))
-    seq = [vg(raw0, *(jax.tree_util.tree_map(lambda x: x[i], t) for t in (fleet.pp, fleet.model, fleet.sp)))
+    one = [(raw0,) + tuple(jax.tree_util.tree_map(lambda x: x[i], t) for t in (fleet.pp, fleet.model, fleet.sp))
            for i in range(2)]
+    vg = _compiled("reference", jax.value_and_grad(lambda r, pp, m, s: loss(r, tmpl, pp, m, s), has_aux=True),
+                   *one[0])
+    seq = [vg(*args) for args in one]
     assert int(e.n_bad) == 0
     assert float(e.loss) == pytest.approx(np.mean([float(s[0][0]) for s in seq]), rel=1e-4)
     g_seq = np.concatenate([np.ravel(np.mean([np.asarray(a), np.asarray(b)], axis=0)) for a, b in
@@ -228,9 +242,9 @@ def test_forward_mode_equals_reverse_mode_over_one_window_spanning_the_horizon()
     fleet = make_fleet(nom.vehicle, nom.actuator, [0.24, 0.4], [1.15, 0.8], [scen] * 2, [1.5] * 2,
                        [float(sp.accel)] * 2, [0, 1], 1, mc.Perturbation())
     w = jnp.asarray([10.0, 1.0, 0.01, 100.0])
-    anchors = jax.jit(win.anchors)(raw0, fleet)
-    rev = jax.jit(win.reverse)(raw0, w, fleet, anchors)
-    fwd = jax.jit(win.forward)(raw0, w, fleet, anchors)
+    anchors = _compiled("anchors", win.anchors, raw0, fleet)(raw0, fleet)
+    rev = _compiled("reverse", win.reverse, raw0, w, fleet, anchors)(raw0, w, fleet, anchors)
+    fwd = _compiled("forward", win.forward, raw0, w, fleet, anchors)(raw0, w, fleet, anchors)
     assert int(rev.n_bad) == int(fwd.n_bad) == 0
     assert float(fwd.loss) == pytest.approx(float(rev.loss), rel=1e-5)
     np.testing.assert_allclose(np.asarray(fwd.terms), np.asarray(rev.terms), rtol=1e-5)

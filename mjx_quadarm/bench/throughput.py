@@ -104,7 +104,7 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
     from mjx_quadarm.loop import scenarios as traj
     from mjx_quadarm.model.params import nominal_params
     from mjx_quadarm.tune import objective as T
-    from mjx_quadarm.tune.windows import Windows, make_fleet
+    from mjx_quadarm.tune.windows import Windows, compiler_options, make_fleet
 
     nom = nominal_params()
     f32 = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
@@ -120,8 +120,9 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
     w = jnp.asarray([10.0, 10.0, 0.01, 100.0])
     anchors = jax.jit(win.anchors)(raw, fleet)
     t0 = time.perf_counter()
-    with precise():
-        compiled = jax.jit(win.reverse).lower(raw, w, fleet, anchors).compile()
+    with precise():  # as the tuner compiles it (tune.run.compile_objective)
+        compiled = jax.jit(win.reverse).lower(raw, w, fleet, anchors).compile(
+            compiler_options=compiler_options(jax.default_backend(), "reverse"))
     t_compile = time.perf_counter() - t0
     seconds = _time(lambda a: compiled(*a), (raw, w, fleet, anchors), repeats)
     return batch * n_windows * window_steps / seconds, t_compile

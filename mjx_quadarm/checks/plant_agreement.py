@@ -80,9 +80,18 @@ def trajectories(kind: str, dtype=jnp.float64, duration_s: float = 10.0, model_p
     return np.asarray(q), np.asarray(payload)
 
 
+@functools.lru_cache(maxsize=4)
+def _nominal_rigid(dtype_name: str, duration_s: float):
+    """The nominal rigid plant's ``trajectories``, flown once per dtype and length in a process (a
+    check of a changed model plant compares with the same reference); read-only arrays."""
+    q, payload = trajectories("rigid", jnp.dtype(dtype_name), duration_s)
+    q.flags.writeable = payload.flags.writeable = False
+    return q, payload
+
+
 def agreement(dtype=jnp.float64, duration_s: float = 10.0, model_params: PlantParams | None = None) -> Agreement:
     """The model plant (with ``model_params``, default nominal) against the nominal rigid MJX plant."""
-    q_r, p_r = trajectories("rigid", dtype, duration_s)
+    q_r, p_r = _nominal_rigid(jnp.dtype(dtype).name, float(duration_s))
     q_m, p_m = trajectories("model", dtype, duration_s, model_params)
     dp = np.linalg.norm(p_m - p_r, axis=-1).max(axis=1)
     per_case = {(s, f"{c}/{m}"): float(x) for (s, c, m), x in zip(CASES, dp)}

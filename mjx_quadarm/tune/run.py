@@ -65,7 +65,7 @@ from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
 from mjx_quadarm.tune.objective import from_gains, project, violations
 from mjx_quadarm.tune.resume import Checkpoint
-from mjx_quadarm.tune.windows import Fleet, Windows, make_fleet, n_reals
+from mjx_quadarm.tune.windows import Fleet, Windows, compiler_options, make_fleet, n_reals
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -221,10 +221,12 @@ def compile_objective(obj: Objective, gradient: str, precision: str = MATMUL_PRE
     t0 = time.perf_counter()
     shapes = jax.eval_shape(w.anchors, obj.raw0, obj.fleet)
     weights = jax.ShapeDtypeStruct((4,), jnp.float32)
+    platform = jax.default_backend()
     with jax.default_matmul_precision(precision):
-        anchor = jax.jit(w.anchors).lower(obj.raw0, obj.fleet).compile()
-        estimate = jax.jit(w.reverse if gradient == "reverse" else w.forward).lower(obj.raw0, weights, obj.fleet,
-                                                                                     shapes).compile()
+        anchor = jax.jit(w.anchors).lower(obj.raw0, obj.fleet).compile(
+            compiler_options=compiler_options(platform, "anchors"))
+        estimate = jax.jit(w.reverse if gradient == "reverse" else w.forward).lower(
+            obj.raw0, weights, obj.fleet, shapes).compile(compiler_options=compiler_options(platform, gradient))
     return anchor, estimate, time.perf_counter() - t0
 
 

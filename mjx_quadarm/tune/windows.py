@@ -71,6 +71,18 @@ def make_fleet(nominal: VehicleParams, act: ActuatorParams, m_p, l_p, scenario, 
                                      jnp.full(np.shape(speed), traj.SQUARE_RADIUS, dtype)))
 
 
+def compiler_options(platform: str, program: str) -> dict:
+    """XLA options of one compile of the tuner's ``program`` ("anchors", "reverse" or "forward") on
+    ``platform``: on the CPU the anchoring rollout is compiled with XLA's loop emitters instead of its
+    MLIR fusion emitters (as the sweep's element form is, ``sweep.program.compiler_options``).
+    Measured side by side on 2 AMD EPYC cores (model plant, two vehicles, one window of 120 steps,
+    compile and run seconds): anchors 15.3 / 0.057 -> 11.2 / 0.040, so it compiles and runs faster;
+    reverse mode 79.3 / 0.132 -> 63.1 / 0.478 and forward mode 50.8 / 0.241 -> 44.2 / 0.309, quicker
+    to compile but slower to run, which a tuning of many steps pays every step: they keep XLA's
+    default (docs/performance.md)."""
+    return {"xla_cpu_use_fusion_emitters": False} if platform == "cpu" and program == "anchors" else {}
+
+
 class Estimate(NamedTuple):
     """The objective at one set of reals: means over the finite windows (or vehicles)."""
 
