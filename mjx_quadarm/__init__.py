@@ -79,6 +79,7 @@ _API = {
     "tune": ("tune", None),  # module is the API's name
     "bench": ("bench", None),
     "tables": ("commands", "tables"),
+    "codesign": ("commands", "codesign"),
     "load_rows": ("sweep.store", "load_rows"),
     "run": ("sweep.one_run", "run"),
     "validate": ("checks.validation", "validate"),

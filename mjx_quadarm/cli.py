@@ -191,6 +191,37 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_codesign(args) -> int:
+    from mjx_quadarm import commands
+    from mjx_quadarm.sweep import engine
+
+    _budget(args)
+    engine.enable_compile_cache()
+    interrupt.install(f"interrupted; finished starts and chunks are kept under {args.out}; rerun the same command "
+                      f"to resume")
+    try:
+        info, path = commands.codesign(args.spec, args.out, progress=not args.no_progress, devices=args.devices)
+    except (SpecError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    except KeyboardInterrupt:
+        return _interrupted()
+    except BudgetSpent:
+        return _budget_spent(args)
+    import pandas as pd
+
+    from mjx_quadarm.analysis.codesign import heldout_cells
+
+    designs = pd.read_parquet(Path(args.out) / "designs.parquet")
+    cells = heldout_cells(Path(args.out), designs)
+    print(f"co-design: {len(designs)} starts on {info['device']}, {info['seconds_per_step_median']:.2f} s a step, "
+          f"best start {info['chosen']}")
+    if len(cells):
+        print(format_table(cells[["start", "experiment", "points", "reduction", "max_swing_deg_uav",
+                                  "max_swing_deg_coop", "exits", "pairs"]]))
+    print(f"\nwrote {path}")
+    return 0
+
+
 def _cmd_sysid(args) -> int:
     from mjx_quadarm import commands
     from mjx_quadarm.core.errors import SpecError
@@ -375,6 +406,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars (a log line per step and chunk)")
     _max_seconds(p)
     p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("codesign", help="co-design by gradient: the arm, the torque limit and both swing modes' gains "
+                                        "trained together, then held out on the spec's plant")
+    p.add_argument("spec", help="spec with a [codesign] section, e.g. sweeps/codesign.toml")
+    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    p.add_argument("--devices", type=int, default=None, help="held-out sweeps: use the first N local devices")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (a log line per step and chunk)")
+    _max_seconds(p)
+    p.set_defaults(func=_cmd_codesign)
 
     p = sub.add_parser("sysid", help="identify the model's masses and inertias from excitation flights (eq. 38) and "
                                      "fuse them with the theory (eqs. 39-42)")

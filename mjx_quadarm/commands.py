@@ -15,6 +15,7 @@ from pathlib import Path
 import pandas as pd
 
 from mjx_quadarm import analysis
+from mjx_quadarm.analysis.codesign import write_codesign_report
 from mjx_quadarm.analysis.fidelity import write_index
 from mjx_quadarm.analysis.sysid import write_sysid_report
 from mjx_quadarm.analysis.tables import build_tables, write_tables
@@ -24,6 +25,7 @@ from mjx_quadarm.core.outdir import check_writable
 from mjx_quadarm.core.provenance import write_parquet_atomic
 from mjx_quadarm.sweep import engine, hosts
 from mjx_quadarm.sweep.plan import check_out_for, plan_chunks, spec_hash
+from mjx_quadarm.sweep.codesign_spec import Study, load_study
 from mjx_quadarm.sweep.rows import expand
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import VARIANTS_DIR, SweepSpec, load, variants_of
@@ -32,6 +34,7 @@ from mjx_quadarm.sysid.pipeline import run_sysid
 from mjx_quadarm.sysid.spec import SysidSpec, load_spec
 from mjx_quadarm.tune import run as tuner
 from mjx_quadarm.tune import sensitivity
+from mjx_quadarm.tune.codesign_run import run_study
 
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, devices: int | None = None, progress: bool = True,
@@ -118,6 +121,20 @@ def tune(spec: SweepSpec | str | Path, out: str | Path, progress: bool = True, d
         result, res, held = tuner.tune_and_evaluate(spec, out, progress=progress, devices=devices)
         path = write_tuning_report(out, replace(spec, tuned_gains=result.gains), result, held, res.rows)
     return result, res, held, path
+
+
+def codesign(spec, out: str | Path, progress: bool = True, devices: int | None = None):
+    """``quadarm codesign``: train the co-design study of ``spec`` (a file with ``[codesign]``,
+    ``sweep.codesign_spec``), check its gradient, hold its designs out, write ``out/REPORT.md``.
+
+    Returns ``(codesign.json's content, report path)``.
+    """
+    out = check_writable(out)
+    study = spec if isinstance(spec, Study) else load_study(spec)
+    with lock(out) as out:
+        info = run_study(study, out, progress=progress, devices=devices)
+        path = write_codesign_report(out)
+    return info, path
 
 
 def sysid(spec, out: str | Path, progress=print):

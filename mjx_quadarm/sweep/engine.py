@@ -124,7 +124,8 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
         if local[0].platform == "cpu":
             want = min(want, P.CPU_MAX_BATCH * len(local))
         bar.set_description(f"{spec.name} compiling")
-        comp = P.compile_program(plant, spec, P.row_inputs(rows.iloc[:1], spec.tuned_gains, spec.sysid_models), local,
+        sample = P.row_inputs(rows.iloc[:1], spec.tuned_gains, spec.sysid_models, experiment_gains=spec.experiment_gains)
+        comp = P.compile_program(plant, spec, sample, local,
                                  want, budget)
         interrupt.check()  # a SIGINT while compiling stops here, between jit calls
         n_programs = 1 if comp.new else 0
@@ -157,7 +158,7 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
 
 def _run_chunk(comp: P.Compiled, rows, spec: SweepSpec, prov: dict, out: Path, chunk: Chunk) -> int:
     t0 = time.perf_counter()
-    inputs = P.row_inputs(rows, spec.tuned_gains, spec.sysid_models)
+    inputs = P.row_inputs(rows, spec.tuned_gains, spec.sysid_models, experiment_gains=spec.experiment_gains)
     mc = P.monte_carlo(spec)
     mc, true_v, draw = P.run_all(comp, mc, inputs)
     metrics_rows = P.finalize_rows(rows, mc, true_v, draw, spec)

@@ -1,6 +1,6 @@
 """What a sweep reads from disk, once, where its run starts (``commands.sweep``, ``commands.tune``,
 ``engine.sweep``): ``sweep.gains`` (a gains TOML for the ``tuned`` rows), ``sweep.sysid`` (a quadarm
-sysid folder, checked against the sweep's Monte-Carlo vehicles) and the plant's own files
+sysid folder, checked against the sweep's Monte-Carlo vehicles), an experiment's own ``gains`` and the plant's own files
 (``PlantConfig.load``: the mjcf plant's model, compiled and checked). ``spec.parse`` reads none of
 them: a spec is data until a run starts.
 
@@ -29,12 +29,20 @@ def load_inputs(spec: SweepSpec) -> SweepSpec:
             tuned_gains, _ = read_gains(spec.gains_path, "sweep.gains")
         except ValueError as e:
             raise SpecError(str(e)) from None
+    own = []
+    for e in spec.experiments:
+        if e.gains_path is not None:
+            try:
+                own.append((e.name, read_gains(e.gains_path, f"experiment.{e.name}.gains")[0]))
+            except ValueError as err:
+                raise SpecError(str(err)) from None
     models = _sysid_models(spec) if spec.sysid_path is not None else None
     try:
         config = spec.plant_config.load()
     except ValueError as e:
         raise SpecError(str(e)) from None
-    return replace(spec, tuned_gains=tuned_gains, sysid_models=models, plant_config=config, loaded=True)
+    return replace(spec, tuned_gains=tuned_gains, experiment_gains=tuple(own), sysid_models=models,
+                   plant_config=config, loaded=True)
 
 
 def _sysid_models(spec: SweepSpec) -> IdentifiedModels:

@@ -91,12 +91,14 @@ class Output(NamedTuple):
     gust_draw: mcarlo.GustDraw
 
 
-def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) -> RowInputs:
+def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None, experiment_gains=()) -> RowInputs:
     """The inputs of a table of rows (``spec.expand``'s columns), any mix of controllers and scenarios.
 
-    ``tuned`` rows (any variant of ``laws.VARIANTS``) get ``tuned_gains``
+    ``tuned`` rows (any variant of ``laws.VARIANTS``) get their experiment's own gains
+    (``experiment_gains``: (name, gains) pairs, ``SweepSpec.experiment_gains``), else ``tuned_gains``
     (or ``variant_gains[name]``); the others their law's defaults at their ``k_coup``.
     """
+    own_gains = dict(experiment_gains)
     variant_gains = dict(variant_gains or {})
     if tuned_gains is not None:
         variant_gains.setdefault("tuned", tuned_gains)
@@ -107,13 +109,17 @@ def row_inputs(rows, tuned_gains=None, sysid_models=None, variant_gains=None) ->
     f32 = lambda c: col(c).astype(float_dtype()) if c in defaults else rows[c].to_numpy(float_dtype())  # noqa: E731
     gains, laws, modes = [], np.zeros(n, np.int32), np.zeros(n, np.int32)
     cache: dict = {}
-    for i, (c, m, k, ki, guard) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"], col("ki_pos"),
-                                                 col("alpha2_guard"))):
+    experiments = rows["experiment"] if "experiment" in rows else [""] * n
+    for i, (c, m, k, ki, guard, exp) in enumerate(zip(rows["controller"], rows["mode"], rows["k_coup"], col("ki_pos"),
+                                                      col("alpha2_guard"), experiments)):
         law = law_of(c)
-        key = (c, float(k), float(ki), float(guard))
+        mine = c != law.name and exp in own_gains
+        key = (c, float(k), float(ki), float(guard), exp if mine else None)
         if key not in cache:
             own = None
-            if c != law.name:
+            if mine:
+                own = own_gains[exp]
+            elif c != law.name:
                 if c not in variant_gains:
                     raise SpecError(f"controller: {c!r} rows need tuned gains ([tune] or sweep.gains)")
                 own = variant_gains[c]

@@ -58,7 +58,7 @@ def replay_row(folder: str | Path, row: int, out: str | Path) -> Path:
         raise SpecError(f"dir: {folder}'s spec.toml does not load from here ({e})") from None
     table = expand(spec)
     r = table[table["row"] == row]
-    inp = P.row_inputs(r, spec.tuned_gains, spec.sysid_models)
+    inp = P.row_inputs(r, spec.tuned_gains, spec.sysid_models, experiment_gains=spec.experiment_gains)
     one = jax.tree_util.tree_map(lambda x: x[0], inp)
     mc = P.monte_carlo(spec)
     n_active = int(r["n_steps"].iloc[0])

@@ -15,9 +15,10 @@ def expand(spec: SweepSpec, dt: float = 1e-3):
     """One row per rollout (a DataFrame), in spec order, with its evaluation window and horizon."""
     rows = []
     for e in spec.experiments:
+        tuned = spec.gains_for(e.name)
         for c, m, mp, lp, v, d, ki, r, k, s in rows_of(e):
             if k == TUNED_K:  # the tuned gains carry their own k_coup; NaN until they exist
-                k = float(spec.tuned_gains.k_coup) if spec.tuned_gains is not None else float("nan")
+                k = float(tuned.k_coup) if tuned is not None else float("nan")
             sp = traj.make_params(e.scenario, v, corner_radius=r)
             t0, t1 = (float(x) for x in traj.window(e.scenario, sp))
             if e.horizon_s is not None:

@@ -73,6 +73,7 @@ class Experiment:
     design_keys: dict = field(default_factory=dict, compare=False)  # what of them the spec set (hashed)
     ki_pos: tuple[float, ...] = (0.0,)  # integral gains [1/s^3], the same on x, y, z (0: Table 4's laws)
     corner_radius: tuple[float, ...] = (traj.SQUARE_RADIUS,)  # the square's corner radii [m]
+    gains_path: str | None = None  # its own gains TOML for its ``tuned`` rows (instead of sweep.gains / [tune])
 
     @property
     def n_variants(self) -> int:
@@ -109,15 +110,23 @@ class SweepSpec:
     # otherwise), "vmap" or "soa"; rows agree to float rounding (docs/performance.md)
     batching: str = "auto"
     loaded: bool = field(default=False, compare=False)  # the files above are read (``sweep.loading``)
+    # experiments with gains of their own (``Experiment.gains_path``): (name, MCGGains), once read
+    experiment_gains: tuple = field(default=(), compare=False)
 
     @property
     def needs_files(self) -> bool:
         """The spec names files a run reads where it starts (gains, a sysid folder, the plant's)."""
-        return bool(self.gains_path or self.sysid_path or self.plant_config.needs_files)
+        return bool(self.gains_path or self.sysid_path or self.plant_config.needs_files
+                    or any(e.gains_path for e in self.experiments))
+
+    def gains_for(self, experiment: str) -> MCGGains | None:
+        """The gains of an experiment's ``tuned`` rows: its own (``Experiment.gains_path``) or the sweep's."""
+        return dict(self.experiment_gains).get(experiment, self.tuned_gains)
 
     @property
     def has_tuned(self) -> bool:
-        return any(c in VARIANTS for e in self.experiments for c, _ in e.controllers)
+        """Some experiment has ``tuned`` rows that take the sweep's gains (``sweep.gains`` or ``[tune]``)."""
+        return any(c in VARIANTS for e in self.experiments if e.gains_path is None for c, _ in e.controllers)
 
     @property
     def noise_on(self) -> bool:
@@ -153,7 +162,10 @@ class SweepSpec:
                              **({"design": e.design_keys} if e.design_keys else {}),
                              **({"ki_pos": list(e.ki_pos)} if e.ki_pos != (0.0,) else {}),
                              **({"corner_radius": list(e.corner_radius)}
-                                if e.corner_radius != (traj.SQUARE_RADIUS,) else {})}
+                                if e.corner_radius != (traj.SQUARE_RADIUS,) else {}),
+                             **({"gains": {k: np.asarray(v, float).tolist() for k, v in
+                                           dict(self.experiment_gains)[e.name]._asdict().items()}}
+                                if e.gains_path else {})}
                             for e in self.experiments],
             **self.plant_config.hashed(),
             **({"variants": {n: o.as_dict() for n, o in self.variants}} if self.variants else {}),
@@ -211,9 +223,21 @@ def _corner_radius(x, path):
     return v
 
 
-def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "rates") -> Experiment:
+def _gains_path(x, path: str, source: str) -> str:
+    """A gains TOML's path (``sweep.gains``, an experiment's ``gains``), relative to the spec's folder."""
+    if not isinstance(x, str):
+        raise SpecError(f"{path}: must be the path of a gains TOML, got {x!r}")
+    gp = Path(x)
+    if not gp.is_absolute() and source != "<string>":
+        gp = Path(source).parent / gp
+    return str(gp)
+
+
+def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "rates",
+                source: str = "<string>") -> Experiment:
     allowed = {"name", "scenario", "controllers", "m_p", "l_p", "speed", "k_coup", "points", "seeds", "horizon_s",
-               "estimator", "model", "estimator_acceleration", "ki_pos", "corner_radius", "link_mass", *design.KEYS}
+               "estimator", "model", "estimator_acceleration", "ki_pos", "corner_radius", "link_mass", "gains",
+               *design.KEYS}
     F.check_keys(t, path, allowed)
     for req in ("scenario", "controllers"):
         if req not in t:
@@ -270,8 +294,13 @@ def _experiment(t: dict, path: str, default_seeds, default_acceleration: str = "
     if model not in MODELS:
         raise SpecError(f"{path}.model: unknown model {model!r}; choose from {', '.join(MODELS)}")
     acc = _acceleration(t.get("estimator_acceleration", default_acceleration), f"{path}.estimator_acceleration")
+    gains = None
+    if "gains" in t:
+        if not any(c in VARIANTS for c, _ in controllers):
+            raise SpecError(f"{path}.gains: only 'tuned' rows take gains; the experiment lists none")
+        gains = _gains_path(t["gains"], f"{path}.gains", source)
     return Experiment(str(t.get("name", "")), scenario, controllers, points, k_coup, seeds, horizon, estimator, model,
-                      acc, designs, design_keys, ki_pos, corners)
+                      acc, designs, design_keys, ki_pos, corners, gains)
 
 
 def _sysid_path(sw: dict, source: str, experiments) -> str | None:
@@ -356,19 +385,14 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
         if name in names:
             raise SpecError(f"{path}.name: two experiments are named {name!r}")
         names.add(name)
-        experiments.append(_experiment({**t, "name": name}, path, seeds, default_acc))
+        experiments.append(_experiment({**t, "name": name}, path, seeds, default_acc, source))
     base_seed = F.base_seed(sw.get("base_seed", 0), "sweep.base_seed")
     tune = tune_spec.parse(doc["tune"], base_seed) if "tune" in doc else None
     gains_path = None
     if "gains" in sw:
         if tune is not None:
             raise SpecError("sweep.gains: give either a gains file or a [tune] section, not both")
-        if not isinstance(sw["gains"], str):
-            raise SpecError(f"sweep.gains: must be the path of a gains TOML, got {sw['gains']!r}")
-        gp = Path(sw["gains"])
-        if not gp.is_absolute() and source != "<string>":
-            gp = Path(source).parent / gp
-        gains_path = str(gp)
+        gains_path = _gains_path(sw["gains"], "sweep.gains", source)
     sysid_path = _sysid_path(sw, source, experiments)
     plant_config, variants = _plant_config(doc, plant, sw, source)
     name = sw.get("name", Path(source).stem)
@@ -378,8 +402,9 @@ def parse(text: str, source: str = "<string>") -> SweepSpec:
                      tuple(experiments), text, tune, gains_path, None, sysid_path, None,
                      design.parse_sensitivity(doc["sensitivity"]) if "sensitivity" in doc else None,
                      variants=variants, batching=batching)
-    if spec.has_tuned and tune is None and gains_path is None:
-        e = next(e for e in experiments if any(c in VARIANTS for c, _ in e.controllers))
+    own = [e for e in experiments if any(c in VARIANTS for c, _ in e.controllers) and e.gains_path is None]
+    if own and tune is None and gains_path is None:
+        e = own[0]
         raise SpecError(f"experiment.{e.name}.controllers: 'tuned' rows need a [tune] section or sweep.gains "
                         f"(a gains TOML from quadarm tune)")
     n = n_rows(spec)
