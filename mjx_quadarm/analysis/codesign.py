@@ -150,6 +150,23 @@ def _fmt(df: pd.DataFrame, cols: dict) -> pd.DataFrame:
     return out
 
 
+def _heldout_text(out: Path, cs: dict) -> str:
+    """Which held-out tables fly the training's own scenario and points, and which the training never saw."""
+    study = load_study(Path(out) / "spec.toml")
+    train = {(cs["scenario"], tuple(p)) for p in cs["points"]}
+    seen, unseen = [], []
+    for name, t in heldout_tables(study):
+        pts = t.get("points") or [[m, l, None] for m in t.get("m_p", [0.24]) for l in t.get("l_p", [1.15])]
+        inside = any((t["scenario"], tuple(p)) in train for p in pts)
+        (seen if inside else unseen).append(name)
+    parts = []
+    if seen:
+        parts.append(f"{', '.join(seen)} (a training point)")
+    if unseen:
+        parts.append(f"{', '.join(unseen)} (points or scenarios the training never saw)")
+    return " and ".join(parts)
+
+
 def write_codesign_report(out: str | Path) -> Path:
     """``out/REPORT.md`` and ``out/figures/codesign_path.png`` from a finished study folder."""
     out = Path(out)
@@ -177,8 +194,9 @@ def write_codesign_report(out: str | Path) -> Path:
              f"L_{2 * cs['peak_power']} norm of the swing angle) over uav's, both rms tracking errors at most "
              f"{cs['rms_error_max_m']:g} m, thrust / weight at least {cs['thrust_weight_min']:g} at the heaviest "
              f"training payload (link 2 at most {info['l2_thrust_limit_m']:.4f} m), the working domain and joint "
-             f"2's range kept. Held out: each design with both modes' gains on the sweep's plant at points the "
-             f"training never saw. The paper reads {PAPER_ARM_REDUCTION:g} % at Table 7's point.", ""]
+             f"2's range kept. Held out: each design with both modes' gains on the sweep's plant, with its sensor "
+             f"noise and Monte-Carlo vehicles of another base seed than the training's, at "
+             f"{_heldout_text(out, cs)}. The paper reads {PAPER_ARM_REDUCTION:g} % at Table 7's point.", ""]
     t7 = cells[(cells["experiment"] == "table7")] if len(cells) else cells
     best = t7.loc[t7["reduction_pct"].idxmax()] if len(t7) and np.isfinite(t7["reduction_pct"]).any() else None
     if best is not None:
