@@ -320,12 +320,14 @@ def test_a_time_budget_stops_after_a_step_and_the_rerun_goes_on(tmp_path, monkey
     """``quadarm tune --max-seconds``: exit 75 with the resume line after a whole optimizer step,
     its steps kept; the same command without the budget then ends with the gains, history and
     report of an uninterrupted run."""
-    monkeypatch.setenv("QUADARM_FAKE_STEP_S", "0.4")
+    # 1 s a step: the tuning takes ~17 s, and the budget lands in its middle, so a process start a few
+    # seconds quicker or slower than the reference's (a loaded 2-core machine) still stops inside it
+    monkeypatch.setenv("QUADARM_FAKE_STEP_S", "1.0")
     spec = tmp_path / "t.toml"
     spec.write_text(TUNE_SPEC)
     ref, out = tmp_path / "ref", tmp_path / "out"
     t_step0, t_chunk0, _ = _phases(_child(["tune", str(spec), "--out", str(ref), "--no-progress"]), ref)
-    budget = f"{t_step0 + 0.4 * (t_chunk0 - t_step0):.1f}"  # inside this machine's tuning (from the start)
+    budget = f"{t_step0 + 0.5 * (t_chunk0 - t_step0):.1f}"  # inside this machine's tuning (from the start)
     p = _child(["tune", str(spec), "--out", str(out), "--no-progress", "--max-seconds", budget])
     _, err = p.communicate(timeout=600)
     assert p.returncode == 75, (p.returncode, err)
