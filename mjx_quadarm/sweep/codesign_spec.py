@@ -27,6 +27,7 @@ from mjx_quadarm.model import limits
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.registry import default_plants
 from mjx_quadarm.sweep.spec import parse as parse_sweep
+from mjx_quadarm.sweep.tune_spec import window_span
 
 #: What ``[codesign] parameters`` may name: the design reals and the gain groups (``tune.codesign``).
 PARAMETERS = ("l2", "tau_arm_max", "alpha2_max", "k_coup", "arm", "platform")
@@ -125,14 +126,7 @@ def parse(t, sweep_base_seed: int) -> CodesignSpec:
         raise SpecError(f"codesign.scenario: unknown scenario {g['scenario']!r}; choose from "
                         f"{', '.join(s.value for s in traj.Scenario)}") from None
     points = limits.points(g["points"], "codesign.points")
-    start, horizon, window = (F.nonneg(g[k], f"codesign.{k}") for k in ("start_s", "horizon_s", "window_s"))
-    if window <= 0:
-        raise SpecError(f"codesign.window_s: must be positive, got {window}")
-    if horizon <= start:
-        raise SpecError(f"codesign.horizon_s: {horizon} s must come after codesign.start_s = {start} s")
-    n = (horizon - start) / window
-    if abs(n - round(n)) > 1e-6:
-        raise SpecError(f"codesign.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
+    start, horizon, window = window_span(g, "codesign")
     for v in sorted({p[2] for p in points}):
         t1 = float(traj.window(scenario, traj.make_params(scenario, v))[1])
         if horizon > t1 + 1e-9:

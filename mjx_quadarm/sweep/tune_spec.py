@@ -85,6 +85,20 @@ TUNE_DEFAULTS = {"mode": "coop", "plant": "model", "steps": 40, "learning_rate":
 GRADIENTS = ("reverse", "forward")
 
 
+def window_span(g: dict, section: str) -> tuple[float, float, float]:
+    """``(start_s, horizon_s, window_s)`` [s] of a ``[tune]`` or ``[codesign]`` table: the windows
+    after ``start_s`` fill the span to ``horizon_s`` exactly; errors name ``section.<key>``."""
+    start, horizon, window = (F.nonneg(g[k], f"{section}.{k}") for k in ("start_s", "horizon_s", "window_s"))
+    if window <= 0:
+        raise SpecError(f"{section}.window_s: must be positive, got {window}")
+    if horizon <= start:
+        raise SpecError(f"{section}.horizon_s: {horizon} s must come after {section}.start_s = {start} s")
+    n = (horizon - start) / window
+    if abs(n - round(n)) > 1e-6:
+        raise SpecError(f"{section}.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
+    return start, horizon, window
+
+
 def parse(t, sweep_base_seed: int) -> TuneSpec:
     if not isinstance(t, dict):
         raise SpecError("tune: must be a table [tune]")
@@ -102,14 +116,7 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
     for name, v in (("learning_rate", lr), ("clip_norm", clip)):
         if v <= 0:
             raise SpecError(f"tune.{name}: must be positive, got {v}")
-    start, horizon, window = (F.nonneg(g[k], f"tune.{k}") for k in ("start_s", "horizon_s", "window_s"))
-    if window <= 0:
-        raise SpecError(f"tune.window_s: must be positive, got {window}")
-    if horizon <= start:
-        raise SpecError(f"tune.horizon_s: {horizon} s must come after tune.start_s = {start} s")
-    n = (horizon - start) / window
-    if abs(n - round(n)) > 1e-6:
-        raise SpecError(f"tune.window_s: {window} s does not divide horizon_s - start_s = {horizon - start:g} s")
+    start, horizon, window = window_span(g, "tune")
     k0 = F.number(g["init_k_coup"], "tune.init_k_coup")
     if not 0.0 < k0 < 1.0:
         raise SpecError(f"tune.init_k_coup: must be strictly inside (0, 1), got {k0}")
