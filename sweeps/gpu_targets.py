@@ -49,26 +49,49 @@ def best_of(fn, repeats=3):
 
 if what == "tune":
     from mjx_quadarm.sweep.spec import parse
-    from mjx_quadarm.tune.run import compile_objective, make_objective
+    from mjx_quadarm.tune.run import make_objective
+    from mjx_quadarm.tune.windows import compiler_options
 
     text = Path("sweeps/tune_paper.toml").read_text()
     text = re.sub(r'^plant = "rigid"(.*)$', r'plant = "model"\1', text, count=1, flags=re.M)
-    for batching in ["vmap"]:
-        spec = parse(text, source="sweeps")
+    grads = {}
+    for batching in batchings:
+        spec = parse(text.replace("[tune]\n", f'[tune]\nbatching = "{batching}"\n', 1), source="sweeps")
         obj = make_objective(spec)
-        anchor, estimate, t_compile = compile_objective(obj, "reverse")
+        win = obj.windows
         w = jnp.asarray(spec.tune.weightings[0], jnp.float32)
+        platform = jax.default_backend()
+        with precise():
+            t0 = time.perf_counter()
+            low_a = jax.jit(win.anchors).lower(obj.raw0, obj.fleet)
+            t1 = time.perf_counter()
+            anchor = low_a.compile(compiler_options(platform, "anchors", win.batching))
+            t2 = time.perf_counter()
+            emit(what="tune_compile", batching=batching, program="anchors", trace_s=t1 - t0, compile_s=t2 - t1)
+            shapes = jax.eval_shape(win.anchors, obj.raw0, obj.fleet)
+            t2 = time.perf_counter()
+            low_e = jax.jit(win.reverse).lower(obj.raw0, w, obj.fleet, shapes)
+            t3 = time.perf_counter()
+            estimate = low_e.compile(compiler_options(platform, "reverse", win.batching))
+            t4 = time.perf_counter()
+            emit(what="tune_compile", batching=batching, program="reverse", trace_s=t3 - t2, compile_s=t4 - t3)
         anchors = anchor(obj.raw0, obj.fleet)
         t_anchor = best_of(lambda: anchor(obj.raw0, obj.fleet), 2)
         t_est = best_of(lambda: estimate(obj.raw0, w, obj.fleet, anchors), 3)
         e = estimate(obj.raw0, w, obj.fleet, anchors)
         g = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(e.grads)])
+        grads[batching] = g
         np.save(out / f"tune_grad_{batching}.npy", g)
         every = spec.tune.reanchor_every
+        extra = {}
+        if "vmap" in grads and batching != "vmap":
+            ref = grads["vmap"]
+            extra = {"grad_rel_diff_vs_vmap": float(np.linalg.norm(g - ref) / np.linalg.norm(ref))}
         emit(what="tune_step", batching=batching, n_vehicles=int(obj.fleet.scenario.shape[0]),
-             n_windows=obj.windows.n_windows, window_steps=obj.windows.window_steps, compile_s=t_compile,
+             n_windows=obj.windows.n_windows, window_steps=obj.windows.window_steps,
+             compile_s=(t2 - t1) + (t4 - t3), trace_s=(t1 - t0) + (t3 - t2),
              anchor_s=t_anchor, estimate_s=t_est, adam_step_s=t_est + t_anchor / every, reanchor_every=every,
-             loss=float(e.loss), grad_norm=float(np.linalg.norm(g)), n_bad=int(e.n_bad))
+             loss=float(e.loss), grad_norm=float(np.linalg.norm(g)), n_bad=int(e.n_bad), **extra)
 
 if what == "physics":
     from mjx_quadarm.plant.registry import make_plant

@@ -63,6 +63,7 @@ def test_the_thrust_bound_on_link_2_is_where_thrust_over_weight_meets_its_minimu
     ('name = "table7"\n', 'name = "table7"\ncontrollers = ["pd"]\n', "codesign.heldout[0].controllers"),
     ("window_s = 2.0", "window_s = 3.0", "codesign.window_s"),
     ("steps = 20", "steps = 0", "codesign.steps"),
+    ("steps = 20", 'steps = 20\nbatching = "simd"', "codesign.batching"),
     ("[sweep]                   # the held-out sweeps", "[sweep]\ngains = 'x.toml'", "sweep.gains"),
     ('scenario = "accel_brake"', 'scenario = "loop"', "codesign.heldout[2].scenario"),
 ])
@@ -161,6 +162,14 @@ def test_gradient_matches_central_differences_on_a_small_case(x64):
     assert float(d.design.l2[0]) == pytest.approx(grads.design.l2[0:2, 1].mean() + grads.design.l2[2:4, 1].mean())
     assert float(d.uav.k_coup[0]) == pytest.approx(grads.uav.k_coup[2:4, 0].mean())
     assert float(d.coop.k_coup[0]) == pytest.approx(grads.coop.k_coup[0:2, 0].mean())
+    # the element form's reverse mode (core.adjoint: a step's VJP in a reverse loop), batched by
+    # jax.vmap here (its element form is tests/test_soa_derivatives.py's and test_adjoint.py's), is
+    # the same derivative
+    v2, g2 = jax.device_get(jax.jit(lambda th, c, k: pr.codesign.gradients_by_adjoint(th, pr.lanes, c, k, jax.vmap))(
+        theta, a.carries, a.coefs))
+    np.testing.assert_allclose(v2, values, rtol=1e-9)
+    for x, y in zip(jax.tree_util.tree_leaves(g2), jax.tree_util.tree_leaves(grads)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9 * max(1.0, float(np.abs(y).max())))
 
 
 def test_an_experiment_s_own_gains_fly_its_tuned_rows(tmp_path):

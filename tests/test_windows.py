@@ -167,8 +167,15 @@ def test_tune_spec_gradient_reanchoring_and_front():
     assert [w[1] for w in t.weightings] == [1.0, 10.0] and all(w[0] == t.weights[0] for w in t.weightings)
     d = S.parse(TUNE.format(extra="")).tune
     assert d.gradient == "reverse" and d.weightings == (d.weights,)
+    assert d.batching == "auto" and "batching" not in d.normalized()  # auto keeps every tuning's hash
+    assert S.parse(TUNE.format(extra='batching = "soa"')).tune.normalized()["batching"] == "soa"
+    from mjx_quadarm.tune.windows import resolve_batching
+
+    assert resolve_batching("auto", "gpu", "model") == "vmap" and resolve_batching("auto", "cpu", "model") == "vmap"
+    assert resolve_batching("soa", "cpu", "model") == "soa"
     for extra, field in (('gradient = "sideways"', "tune.gradient"), ("reanchor_every = 0", "tune.reanchor_every"),
-                         ("front = 3", "tune.front"), ("front = [1, -2]", "tune.front")):
+                         ("front = 3", "tune.front"), ("front = [1, -2]", "tune.front"),
+                         ('batching = "simd"', "tune.batching")):
         with pytest.raises(S.SpecError, match=field):
             S.parse(TUNE.format(extra=extra))
 

@@ -27,7 +27,7 @@ from mjx_quadarm.model import limits
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.registry import default_plants
 from mjx_quadarm.sweep.spec import parse as parse_sweep
-from mjx_quadarm.sweep.tune_spec import window_span
+from mjx_quadarm.sweep.tune_spec import batching_of, window_span
 
 #: What ``[codesign] parameters`` may name: the design reals and the gain groups (``tune.codesign``).
 PARAMETERS = ("l2", "tau_arm_max", "alpha2_max", "k_coup", "arm", "platform")
@@ -88,6 +88,7 @@ class CodesignSpec:
     init_k_coup: float
     weights: Weights
     heldout: tuple[dict, ...]  # experiment tables without controllers (parsed by the held-out sweep)
+    batching: str = "auto"  # how the lanes are batched, as ``[tune] batching`` (auto, vmap or soa)
 
     @property
     def n_windows(self) -> int:
@@ -104,13 +105,15 @@ class CodesignSpec:
                 "rms_error_max_m": self.rms_error_max_m, "thrust_weight_min": self.thrust_weight_min,
                 "parameters": list(self.parameters), "bounds": [list(b) for b in self.bounds],
                 "starts": [list(s) for s in self.starts], "gains_only": self.gains_only,
-                "init_k_coup": self.init_k_coup, "weights": vars(self.weights)}
+                "init_k_coup": self.init_k_coup, "weights": vars(self.weights),
+                **({"batching": self.batching} if self.batching != "auto" else {})}
 
 
 DEFAULTS = {"plant": "model", "scenario": "figure8", "points": [[0.24, 1.15, 1.5]], "seeds": 2, "start_s": 4.0,
             "horizon_s": 12.0, "window_s": 2.0, "steps": 20, "learning_rate": 0.05, "clip_norm": 1.0,
             "peak_power": 4, "rms_error_max_m": 0.10, "thrust_weight_min": 1.3, "parameters": list(PARAMETERS),
-            "starts": [[0.0589, 0.2, 0.4]], "gains_only": False, "init_k_coup": 0.9}
+            "starts": [[0.0589, 0.2, 0.4]], "gains_only": False, "init_k_coup": 0.9,
+            "batching": "auto"}
 
 
 def parse(t, sweep_base_seed: int) -> CodesignSpec:
@@ -197,7 +200,8 @@ def parse(t, sweep_base_seed: int) -> CodesignSpec:
     spec = CodesignSpec(g["plant"], scenario, points, F.seeds(g["seeds"], "codesign.seeds"),
                         F.base_seed(t.get("base_seed", (sweep_base_seed + 2) % (F.MAX_SEED + 1)), "codesign.base_seed"),
                         start, horizon, window, F.integer(g["steps"], "codesign.steps", 1), lr, clip, power, e_max, tw,
-                        tuple(params), bounds, tuple(starts), g["gains_only"], k0, weights, tuple(held))
+                        tuple(params), bounds, tuple(starts), g["gains_only"], k0, weights, tuple(held),
+                        batching_of(g, "codesign"))
     check_thrust(spec)
     return spec
 

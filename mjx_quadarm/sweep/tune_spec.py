@@ -38,6 +38,9 @@ class TuneSpec:
     ``steps`` Adam steps of ``learning_rate`` after clipping the gradient's global norm to
     ``clip_norm``; the start is Table 4's gains (projected into Assumption 2) with ``init_k_coup``.
     ``front``: swing weights, one tuning each (``weightings``), the best on validation kept.
+    ``batching``: how the windows are batched: "vmap", "soa" (the element form, ``core.soa``: its
+    reverse mode by ``core.adjoint``) or "auto" (``tune.windows.resolve_batching``: ``jax.vmap`` until
+    the element form's gradient is measured faster compile included; docs/performance.md).
     """
 
     mode: SwingMode
@@ -56,6 +59,7 @@ class TuneSpec:
     gradient: str = "reverse"  # reverse: parallel-time truncated windows; forward: jacfwd over the whole span
     reanchor_every: int = 5  # optimizer steps between forward reference rollouts (reverse mode)
     front: tuple[float, ...] = ()  # swing weights of a Pareto front (the other weights as ``weights``)
+    batching: str = "auto"  # auto, vmap or soa (``sweep.program.BATCHINGS``)
 
     @property
     def weightings(self) -> tuple[tuple[float, float, float, float], ...]:
@@ -74,15 +78,25 @@ class TuneSpec:
                 "horizon_s": self.horizon_s, "window_s": self.window_s, "seeds": list(self.seeds),
                 "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
                 "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train],
-                "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front)}
+                "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front),
+                **({"batching": self.batching} if self.batching != "auto" else {})}
 
 
 TUNE_DEFAULTS = {"mode": "coop", "plant": "model", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
                  "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
-                 "gradient": "reverse", "reanchor_every": 5, "front": []}
+                 "gradient": "reverse", "reanchor_every": 5, "front": [], "batching": "auto"}
 
 
 GRADIENTS = ("reverse", "forward")
+BATCHINGS = ("auto", "vmap", "soa")  # ``[tune] batching`` and ``[codesign] batching``
+
+
+def batching_of(g: dict, section: str) -> str:
+    """``section.batching``: one of ``BATCHINGS``, or a one-line error naming the field."""
+    b = g.get("batching", "auto")
+    if b not in BATCHINGS:
+        raise SpecError(f"{section}.batching: must be one of {', '.join(BATCHINGS)}; got {b!r}")
+    return b
 
 
 def window_span(g: dict, section: str) -> tuple[float, float, float]:
@@ -157,4 +171,4 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
     front = tuple(F.nonneg(x, "tune.front") for x in g["front"])
     return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, F.seeds(g["seeds"], "tune.seeds"),
                     F.base_seed(t.get("base_seed", (sweep_base_seed + 1) % (F.MAX_SEED + 1)), "tune.base_seed"), k0,
-                    weights, tuple(sets), g["gradient"], every, front)
+                    weights, tuple(sets), g["gradient"], every, front, batching_of(g, "tune"))

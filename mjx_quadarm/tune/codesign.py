@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_quadarm.control.laws import LAWS, MCGGains, mode_index
+from mjx_quadarm.core import adjoint, soa
 from mjx_quadarm.loop import montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.closed_loop import Loop, Row, default_extras
 from mjx_quadarm.model.params import ActuatorParams, PlantParams, VehicleParams, with_links
@@ -146,13 +147,18 @@ class Codesign:
     ``bounds``: (lo, hi) of each design real (``effective_bounds``); ``template``: the gains not
     trained (Table 4's, projected); ``base``: Table 3's vehicle, ``act`` its actuators; ``weights``,
     ``e_max`` [m], ``power``: the loss (``mode_loss``); ``joint_range`` [rad]: joint 2's range on the
-    held-out plant, its excess penalized (the model plant has no joint limit).
+    held-out plant, its excess penalized (the model plant has no joint limit). ``batching``: "vmap"
+    or "soa" (the element form; its gradients by ``core.adjoint``, as ``tune.windows.Windows``').
     """
 
     def __init__(self, plant: Plant, scenario: str, start_steps: int, window_steps: int, n_windows: int,
                  bounds: dict, template: MCGGains, base: VehicleParams, act: ActuatorParams,
                  perturbation: mcarlo.Perturbation, base_seed: int, weights, e_max: float, power: int,
-                 joint_range: float, bound_point: tuple[float, float]):
+                 joint_range: float, bound_point: tuple[float, float], batching: str = "vmap"):
+        if batching not in ("vmap", "soa"):
+            raise ValueError(f"batching: {batching!r} is not one of vmap, soa")
+        self.batching = batching
+        self.vmap = soa.vmap if batching == "soa" else jax.vmap
         self.loop = Loop(plant)
         self.scenario = traj.SCENARIOS.index(scenario)
         self.law = LAWS.index("mcg")
@@ -186,16 +192,24 @@ class Codesign:
                           arm_damping=softplus(a.arm_damping), kp_hold=softplus(a.kp_hold),
                           kd_hold=softplus(a.kd_hold), alpha2_max=design.alpha2_max)
 
-    def _vehicle(self, theta: Theta, coop, m_p, l_p, seed, sp):
-        """``(plant params, controller model, row)`` of one lane from its start's reals."""
+    def _parts(self, theta: Theta, coop, m_p, l_p, seed):
+        """``(plant params, controller model, gains)`` of one lane from its start's reals: what a
+        step reads of them (``gradients`` differentiates through these once a window)."""
         d = self.design(theta.design)
         nominal = self.nominal(d, m_p, l_p)
         truth = mcarlo.vehicle_for(jnp.int32(self.base_seed), seed, nominal, self.perturbation, mcarlo.Gust()).true
         gains = jax.tree_util.tree_map(lambda a, b: jnp.where(coop, a, b), self.gains(theta, "coop", d),
                                        self.gains(theta, "uav", d))
+        return PlantParams(truth, self.act._replace(tau_joint_max=d.tau_arm_max)), nominal, gains
+
+    def _row(self, gains: MCGGains, coop, sp) -> Row:
         mode = jnp.where(coop, mode_index("coop"), mode_index("uav")).astype(jnp.int32)
-        row = Row(self.law, mode, False, self.scenario, sp, {"mcg": gains}, jnp.int32(self.n_total))
-        return PlantParams(truth, self.act._replace(tau_joint_max=d.tau_arm_max)), nominal, row
+        return Row(self.law, mode, False, self.scenario, sp, {"mcg": gains}, jnp.int32(self.n_total))
+
+    def _vehicle(self, theta: Theta, coop, m_p, l_p, seed, sp):
+        """``(plant params, controller model, row)`` of one lane from its start's reals."""
+        pp, nominal, gains = self._parts(theta, coop, m_p, l_p, seed)
+        return pp, nominal, self._row(gains, coop, sp)
 
     def terms(self, view, model: VehicleParams):
         """The per-step ``TERMS`` of one view (the true state and the command)."""
@@ -241,7 +255,7 @@ class Codesign:
             peak = SWING_SCALE * jnp.max(peaks) ** (0.5 / self.power)
             return jax.tree_util.tree_map(lambda x: x[starts], kept), means, peak
 
-        carries, means, peak = jax.vmap(one)(*lanes)
+        carries, means, peak = self.vmap(one)(*lanes)
         f = lambda m: mode_loss(m, self.weights, self.e_max, self.power)  # noqa: E731
         values, jac = jax.vmap(f)(means), jax.vmap(jax.jacrev(f))(means)
         design = jnp.where(lanes.coop[:, None], jac[:, 0], -jac[:, 1])
@@ -268,7 +282,33 @@ class Codesign:
             (grads,) = jax.vmap(vjp)(c)
             return c @ means, grads
 
+        if self.batching == "soa":
+            return self.gradients_by_adjoint(theta, lanes, carries, coefs)
         return jax.vmap(window)(*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
+
+    def gradients_by_adjoint(self, theta: Theta, lanes: Lanes, carries, coefs, batch=soa.vmap):
+        """``gradients`` by ``core.adjoint`` (the element form's reverse mode), every window batched by
+        ``batch``: the step reads each lane's plant, model and gains, pulled back to the reals once
+        a window."""
+        n_l = lanes.seed.shape[0]
+        tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731
+        k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_l)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), carries)
+
+        def window(start, coop, m_p, l_p, seed, sp, carry, k, c):
+            th = jax.tree_util.tree_map(lambda x: x[start], theta)
+            parts, pull = adjoint.vjp(lambda t: self._parts(t, coop, m_p, l_p, seed), th)
+            extras, n = default_extras(carry.p_err_int.dtype), self.window_steps
+
+            def step(ps, cc, kk):
+                pp, model, gains = ps
+                cc, view = self.loop.step(pp, model, self._row(gains, coop, sp), extras, cc, kk)
+                return cc, self.terms(view, model)
+
+            total, g = adjoint.sum_and_gradient(step, parts, jax.lax.stop_gradient(carry), k + jnp.arange(n), c / n)
+            return c @ (total / n), jax.vmap(lambda ct: pull(ct)[0])(g)
+
+        return batch(window)(*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
 
     def window_values(self, theta: Theta, lanes: Lanes, carries, coefs):
         """``gradients``' linearized losses alone (forward only): what the gradient check differentiates."""

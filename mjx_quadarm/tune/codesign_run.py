@@ -45,6 +45,7 @@ from mjx_quadarm.sweep.spec import parse as parse_sweep
 from mjx_quadarm.tune import codesign as C
 from mjx_quadarm.tune.objective import project
 from mjx_quadarm.tune.resume import Checkpoint
+from mjx_quadarm.tune.windows import compiler_options, resolve_batching
 
 FD_STEP = 1e-2  # central-difference step on the reals of the gradient check
 ACTIVE = 0.01  # a design value within this fraction of its range from a bound counts as at the bound
@@ -115,7 +116,8 @@ def _compile(study: Study, dtype, starts) -> Programs:
     cd = C.Codesign(make_plant(cs.plant), cs.scenario.value, int(round(cs.start_s / dt)), int(round(cs.window_s / dt)),
                     cs.n_windows, effective_bounds(cs), template, cast(nom.vehicle), cast(nom.actuator),
                     cast(_perturbation(study)), cs.base_seed, cs.weights, cs.rms_error_max_m, cs.peak_power,
-                    ALPHA2_JOINT_RANGE, cs.points[0][:2])
+                    ALPHA2_JOINT_RANGE, cs.points[0][:2],
+                    batching=resolve_batching(cs.batching, jax.default_backend(), cs.plant))
     lanes = [(i, coop, p, s) for i in range(len(starts)) for coop in (True, False) for p in cs.points for s in cs.seeds]
     sps = [traj.make_params(cs.scenario, p[2]) for _, _, p, _ in lanes]
     lanes = C.Lanes(jnp.asarray([x[0] for x in lanes], jnp.int32), jnp.asarray([x[1] for x in lanes]),
@@ -128,8 +130,11 @@ def _compile(study: Study, dtype, starts) -> Programs:
     t0 = time.perf_counter()
     fn = jax.jit(cd.anchors)
     shapes = jax.eval_shape(fn, theta, lanes)
-    anchors = fn.lower(theta, lanes).compile()
-    grads = jax.jit(cd.gradients).lower(theta, lanes, shapes.carries, shapes.coefs).compile()
+    platform = jax.default_backend()
+    anchors = fn.lower(theta, lanes).compile(compiler_options(platform, "anchors", cd.batching)
+                                             if cd.batching == "soa" else None)
+    grads = jax.jit(cd.gradients).lower(theta, lanes, shapes.carries, shapes.coefs).compile(
+        compiler_options(platform, "reverse", cd.batching))
     return pr._replace(anchors=anchors, gradients=grads, compile_s=time.perf_counter() - t0)
 
 
@@ -391,7 +396,8 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
     dev = jax.devices()[0]
     steps = hist.drop_duplicates("step")
     info = {"study_hash": h, "codesign": cs.normalized(), "starts": [n for n, _, _ in pr.starts], "chosen": chosen,
-            "compile_s": pr.compile_s, "seconds_per_step_median": float(np.median(steps["wall_s"])),
+            "compile_s": pr.compile_s, "batching": pr.codesign.batching,
+            "seconds_per_step_median": float(np.median(steps["wall_s"])),
             "seconds_training": float(steps["wall_s"].sum()), "seconds_gradcheck": t_check, "seconds_heldout": t_held,
             "n_lanes": int(pr.lanes.seed.shape[0]), "n_vehicles": len(cs.points) * len(cs.seeds),
             "n_windows_per_step": int(pr.lanes.seed.shape[0] * cs.n_windows),

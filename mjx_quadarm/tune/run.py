@@ -65,7 +65,7 @@ from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
 from mjx_quadarm.tune.objective import from_gains, project, violations
 from mjx_quadarm.tune.resume import Checkpoint
-from mjx_quadarm.tune.windows import Fleet, Windows, compiler_options, make_fleet, n_reals
+from mjx_quadarm.tune.windows import Fleet, Windows, compiler_options, make_fleet, n_reals, resolve_batching
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -159,8 +159,9 @@ def make_objective(job: TuneJob | SweepSpec, dtype=jnp.float32) -> Objective:
     rows = training_rows(job)
     scenarios = [traj.SCENARIOS.index(s) for s in rows["scenario"]]
     one = scenarios[0] if len(set(scenarios)) == 1 else None
+    batching = resolve_batching(ts.batching, jax.default_backend(), ts.plant)
     windows = Windows(make_plant(ts.plant), ts.mode.value, int(round(ts.start_s / dt)), int(round(ts.window_s / dt)),
-                      ts.n_windows, template, ref, scenario=one)
+                      ts.n_windows, template, ref, scenario=one, batching=batching)
     fleet = make_fleet(nominal_params().vehicle, nominal_params().actuator, rows["m_p"], rows["l_p"], scenarios,
                        rows["speed"], rows["accel"], rows["seed"], ts.base_seed, job.perturbation, dtype)
     return Objective(windows, fleet, _cast(from_gains(template, ref), dtype))
@@ -224,9 +225,10 @@ def compile_objective(obj: Objective, gradient: str, precision: str = MATMUL_PRE
     platform = jax.default_backend()
     with jax.default_matmul_precision(precision):
         anchor = jax.jit(w.anchors).lower(obj.raw0, obj.fleet).compile(
-            compiler_options=compiler_options(platform, "anchors"))
+            compiler_options=compiler_options(platform, "anchors", w.batching))
         estimate = jax.jit(w.reverse if gradient == "reverse" else w.forward).lower(
-            obj.raw0, weights, obj.fleet, shapes).compile(compiler_options=compiler_options(platform, gradient))
+            obj.raw0, weights, obj.fleet, shapes).compile(compiler_options=compiler_options(platform, gradient,
+                                                                                            w.batching))
     return anchor, estimate, time.perf_counter() - t0
 
 
@@ -295,7 +297,7 @@ def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validat
         validation = validate.evaluate(cands, pairs, ts.base_seed)
         chosen, comps = F.select(validation, names)
     info = _info(job, h, hist, chosen, comps, t_compile, len(obj.fleet.scenario), n_reals(obj.raw0),
-                 violations(front[chosen], _reference_vehicle()))
+                 violations(front[chosen], _reference_vehicle())) | {"batching": obj.windows.batching}
     _write(tdir, job, hist, initial, front, chosen, validation, info)
     shutil.rmtree(tdir / RESUME_DIR, ignore_errors=True)  # the tuning is complete (tune.json written)
     return TuneResult(front[chosen], initial, hist, info, False, front, validation)

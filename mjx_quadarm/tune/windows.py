@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_quadarm.control.laws import LAWS, MCGGains, mode_index
+from mjx_quadarm.core import adjoint, soa
 from mjx_quadarm.loop import montecarlo as mcarlo, scenarios as traj
 from mjx_quadarm.loop.closed_loop import Carry, Loop, Row, default_extras
 from mjx_quadarm.loop.loss import loss_terms
@@ -71,16 +72,32 @@ def make_fleet(nominal: VehicleParams, act: ActuatorParams, m_p, l_p, scenario, 
                                      jnp.full(np.shape(speed), traj.SQUARE_RADIUS, dtype)))
 
 
-def compiler_options(platform: str, program: str) -> dict:
+def compiler_options(platform: str, program: str, batching: str = "vmap") -> dict:
     """XLA options of one compile of the tuner's ``program`` ("anchors", "reverse" or "forward") on
     ``platform``: on the CPU the anchoring rollout is compiled with XLA's loop emitters instead of its
-    MLIR fusion emitters (as the sweep's element form is, ``sweep.program.compiler_options``).
-    Measured side by side on 2 AMD EPYC cores (model plant, two vehicles, one window of 120 steps,
-    compile and run seconds): anchors 15.3 / 0.057 -> 11.2 / 0.040, so it compiles and runs faster;
-    reverse mode 79.3 / 0.132 -> 63.1 / 0.478 and forward mode 50.8 / 0.241 -> 44.2 / 0.309, quicker
-    to compile but slower to run, which a tuning of many steps pays every step: they keep XLA's
-    default (docs/performance.md)."""
-    return {"xla_cpu_use_fusion_emitters": False} if platform == "cpu" and program == "anchors" else {}
+    MLIR fusion emitters (as the sweep's element form is, ``sweep.program.compiler_options``), and so
+    is every program in element form (``batching`` "soa"). Measured side by side on 2 AMD EPYC cores
+    (model plant, two vehicles, one window of 120 steps, compile and run seconds): anchors 15.3 /
+    0.057 -> 11.2 / 0.040, so it compiles and runs faster; ``jax.vmap``'s reverse mode 79.3 / 0.132 ->
+    63.1 / 0.478 and forward mode 50.8 / 0.241 -> 44.2 / 0.309, quicker to compile but slower to run,
+    which a tuning of many steps pays every step: they keep XLA's default (docs/performance.md)."""
+    loops = platform == "cpu" and (program == "anchors" or batching == "soa")
+    return {"xla_cpu_use_fusion_emitters": False} if loops else {}
+
+
+#: Plants whose tuning gradient was measured faster in element form on a GPU, compile included
+#: (``[tune] batching = "auto"`` takes it for them). None yet: on one H200 the element form of the
+#: paper tuning's reverse-mode program had not compiled after 410 s (``jax.vmap``'s: 157 s on an
+#: H100), its anchoring rollout compiled in 132 s (docs/performance.md), so "auto" is ``jax.vmap``.
+SOA_GRADIENT_PLANTS: frozenset = frozenset()
+
+
+def resolve_batching(batching: str, platform: str, plant: str) -> str:
+    """``[tune] batching`` / ``[codesign] batching`` on a device platform: "auto" is the element form
+    on a GPU for ``SOA_GRADIENT_PLANTS``, ``jax.vmap`` otherwise; "vmap" and "soa" as given."""
+    if batching == "auto":
+        return "soa" if platform != "cpu" and str(plant) in SOA_GRADIENT_PLANTS else "vmap"
+    return batching
 
 
 class Estimate(NamedTuple):
@@ -122,10 +139,20 @@ class Windows:
     set the parameterization's bounds (``objective.to_gains``), the same for every vehicle.
     ``scenario``: the fleet's one scenario (an index, fixed when traced: one reference branch, a
     third of the compile time on the CPU), or None to fly each vehicle's ``Fleet.scenario``.
+    ``batching``: "vmap" (``jax.vmap``; reverse mode is ``value_and_grad`` of each window, a
+    checkpoint per step) or "soa" (``core.soa.vmap``, the element form: the anchors are the
+    forward program of the sweep's element form, reverse mode is ``core.adjoint``'s loops of one
+    step and one step's VJP, so the element form compiles a step, not a window; the same
+    derivative to rounding, tests/test_adjoint.py).
     """
 
     def __init__(self, plant: Plant, mode: str, start_steps: int, window_steps: int, n_windows: int,
-                 template: MCGGains, bound_model: VehicleParams, scenario: int | None = None):
+                 template: MCGGains, bound_model: VehicleParams, scenario: int | None = None,
+                 batching: str = "vmap"):
+        if batching not in ("vmap", "soa"):
+            raise ValueError(f"batching: {batching!r} is not one of vmap, soa")
+        self.batching = batching
+        self.vmap = soa.vmap if batching == "soa" else jax.vmap
         self.scenario = None if scenario is None else int(scenario)
         self.loop = Loop(plant)
         self.mode, self.law = mode_index(mode), LAWS.index("mcg")
@@ -172,7 +199,7 @@ class Windows:
             kept = jax.lax.scan(advance, carry, jnp.arange(n_chunks))[1]
             return jax.tree_util.tree_map(lambda x: x[starts], kept)
 
-        return jax.vmap(one)(*fleet)
+        return self.vmap(one)(*fleet)
 
     # ------------------------------------------------------------------ reverse mode, windows side by side
     def _loss(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry, k0, n: int):
@@ -185,13 +212,42 @@ class Windows:
         """``(loss, term means)`` of one window from its anchor ``carry`` at step ``k0``."""
         return self._loss(raw, weights, pp, model, scenario, sp, carry, k0, self.window_steps)
 
+    def window_value_and_grad(self, raw: TunableParams, weights, pp, model, scenario, sp, carry: Carry, k0):
+        """``window_loss`` and its gradient in ``raw`` by ``core.adjoint`` (the element form's reverse
+        mode): ``((loss, term means), d loss / d raw)``, the same as ``jax.value_and_grad`` of it."""
+        gains, pull = adjoint.vjp(self.gains, raw)
+        dtype = carry.p_err_int.dtype
+        extras, n = default_extras(dtype), self.window_steps
+
+        def step(g, c, k):
+            c, view = self.loop.step(pp, model, self._row(g, scenario, sp), extras, c, k)
+            return c, loss_terms(view.q, view.u, view.ref.p, model)
+
+        w = weights.astype(dtype)
+        total, g = adjoint.sum_and_gradient(step, gains, jax.lax.stop_gradient(carry), k0 + jnp.arange(n),
+                                            (w / n)[None])
+        means = total / n
+        (grads,) = pull(jax.tree_util.tree_map(lambda x: x[0].astype(dtype), g))
+        return (jnp.dot(w, means), means), grads
+
     def reverse(self, raw: TunableParams, weights, fleet: Fleet, anchors: Carry) -> Estimate:
         """All windows of all vehicles in one batch, each differentiated through itself only."""
         n_v = fleet.scenario.shape[0]
         tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731  (vehicle-major, as the anchors)
         k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_v)
-        per_window = jax.vmap(jax.value_and_grad(self.window_loss, has_aux=True),
-                              in_axes=(None, None, 0, 0, 0, 0, 0, 0))
+        if self.batching == "soa":
+            return self.reverse_by_adjoint(raw, weights, fleet, anchors)
+        per_window = jax.vmap(jax.value_and_grad(self.window_loss, has_aux=True), in_axes=(None, None, 0, 0, 0, 0, 0, 0))
+        (losses, terms), grads = per_window(raw, weights, *jax.tree_util.tree_map(tile, tuple(fleet)),
+                                            _flatten(anchors, 2), k0)
+        return guarded_mean(losses, terms, grads)
+
+    def reverse_by_adjoint(self, raw: TunableParams, weights, fleet: Fleet, anchors: Carry, batch=soa.vmap) -> Estimate:
+        """``reverse`` by ``window_value_and_grad`` (``core.adjoint``), every window batched by ``batch``."""
+        n_v = fleet.scenario.shape[0]
+        tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731  (vehicle-major, as the anchors)
+        k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_v)
+        per_window = batch(self.window_value_and_grad, in_axes=(None, None, 0, 0, 0, 0, 0, 0))
         (losses, terms), grads = per_window(raw, weights, *jax.tree_util.tree_map(tile, tuple(fleet)),
                                             _flatten(anchors, 2), k0)
         return guarded_mean(losses, terms, grads)
@@ -216,7 +272,7 @@ class Windows:
             return value, means, grads
 
         first = jax.tree_util.tree_map(lambda x: x[:, 0], anchors)
-        losses, terms, grads = jax.vmap(one)(*fleet, first)
+        losses, terms, grads = self.vmap(one)(*fleet, first)
         return guarded_mean(losses, terms, grads)
 
 
