@@ -263,14 +263,19 @@ class Codesign:
         return Anchored(carries, means, peak, values[:, 0], values[:, 1], coefs)
 
     # ------------------------------------------------------------------ every window side by side
-    def gradients(self, theta: Theta, lanes: Lanes, carries, coefs):
-        """Per window (lane-major, leading axis lanes x windows): the linearized losses
-        ``coefs[lane] . means_w`` (2,) and their gradients in the lane's start's reals (a Theta
-        with leading axes (windows, 2)), each through its own window from its anchor only."""
+    def _per_window(self, lanes: Lanes, carries, coefs) -> tuple:
+        """The arguments of a per-window function, one row a window (lane-major): each lane's
+        fields, its anchor carry, its first step and its coefficient rows."""
         n_l = lanes.seed.shape[0]
         tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731
         k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_l)
         flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), carries)
+        return (*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
+
+    def gradients(self, theta: Theta, lanes: Lanes, carries, coefs):
+        """Per window (lane-major, leading axis lanes x windows): the linearized losses
+        ``coefs[lane] . means_w`` (2,) and their gradients in the lane's start's reals (a Theta
+        with leading axes (windows, 2)), each through its own window from its anchor only."""
 
         def window(start, coop, m_p, l_p, seed, sp, carry, k, c):
             def means_of(th):
@@ -284,16 +289,12 @@ class Codesign:
 
         if self.batching == "soa":
             return self.gradients_by_adjoint(theta, lanes, carries, coefs)
-        return jax.vmap(window)(*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
+        return jax.vmap(window)(*self._per_window(lanes, carries, coefs))
 
     def gradients_by_adjoint(self, theta: Theta, lanes: Lanes, carries, coefs, batch=soa.vmap):
         """``gradients`` by ``core.adjoint`` (the element form's reverse mode), every window batched by
         ``batch``: the step reads each lane's plant, model and gains, pulled back to the reals once
         a window."""
-        n_l = lanes.seed.shape[0]
-        tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731
-        k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_l)
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), carries)
 
         def window(start, coop, m_p, l_p, seed, sp, carry, k, c):
             th = jax.tree_util.tree_map(lambda x: x[start], theta)
@@ -308,14 +309,10 @@ class Codesign:
             total, g = adjoint.sum_and_gradient(step, parts, jax.lax.stop_gradient(carry), k + jnp.arange(n), c / n)
             return c @ (total / n), jax.vmap(lambda ct: pull(ct)[0])(g)
 
-        return batch(window)(*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
+        return batch(window)(*self._per_window(lanes, carries, coefs))
 
     def window_values(self, theta: Theta, lanes: Lanes, carries, coefs):
         """``gradients``' linearized losses alone (forward only): what the gradient check differentiates."""
-        n_l = lanes.seed.shape[0]
-        tile = lambda x: jnp.repeat(x, self.n_windows, axis=0)  # noqa: E731
-        k0 = jnp.tile(self.start_steps + self.window_steps * jnp.arange(self.n_windows, dtype=jnp.int32), n_l)
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), carries)
 
         def window(start, coop, m_p, l_p, seed, sp, carry, k, c):
             th = jax.tree_util.tree_map(lambda x: x[start], theta)
@@ -323,7 +320,7 @@ class Codesign:
             _, terms = self._scan(pp, model, row, carry, k, self.window_steps, False)
             return c @ jnp.mean(terms, axis=0)
 
-        return jax.vmap(window)(*jax.tree_util.tree_map(tile, tuple(lanes)), flat, k0, tile(coefs))
+        return jax.vmap(window)(*self._per_window(lanes, carries, coefs))
 
 
 # ---------------------------------------------------------------------------------------------- host side
