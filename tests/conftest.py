@@ -43,8 +43,8 @@ FAST_SECONDS = {"test_multihost.py": 350, "test_faults.py": 190, "test_user_plan
                 "test_model_vs_mujoco.py": 65, "test_plant_interface.py": 60, "test_same_numbers.py": 55,
                 "test_versions.py": 50, "test_controllers.py": 45, "test_api.py": 35, "test_plant_options.py": 32,
                 "test_soa_derivatives.py": 30}
-SLOW_SECONDS = {"test_windows.py": 430, "test_plant_interface.py": 370, "test_sweep.py": 275, "test_soa.py": 280,
-                "test_codesign.py": 330, "test_adjoint.py": 220,
+SLOW_SECONDS = {"test_windows.py": 510, "test_plant_interface.py": 370, "test_sweep.py": 275, "test_soa.py": 280,
+                "test_codesign.py": 330,
                 "test_model_plant.py": 260, "test_tune.py": 250, "test_notebook.py": 210, "test_closed_loop.py": 200,
                 "test_faults.py": 190, "test_user_plant.py": 180, "test_plant.py": 155, "test_design.py": 150,
                 "test_multihost.py": 135, "test_sysid.py": 110, "test_registry.py": 90, "test_objective.py": 60,

@@ -1,9 +1,14 @@
 """``core.adjoint``: reverse mode through a rollout by hand equals ``jax.value_and_grad`` of the scan.
 
-Fast: a toy step with an integer carry, a custom-JVP function and a parameter map, in float64, under
-``jax.vmap`` and in element form (``core.soa.vmap``). Slow: the tuner's windows and the co-design's
-gradients on the model plant, element form (``batching = "soa"``) against ``jax.vmap``'s checkpointed
-``value_and_grad``, float64 on a small case at rtol 1e-6.
+A toy step with an integer carry, a custom-JVP function and a parameter map, in float64, under
+``jax.vmap`` and in element form (``core.soa.vmap``). On the closed loop (model plant) the same
+comparison runs where those programs are compiled anyway: the co-design's gradients in float64 at
+rtol 1e-6 (tests/test_codesign.py), the tuner's windows in float32 (tests/test_windows.py), both
+batched by ``jax.vmap``: the element form of the closed loop's reverse program compiles for
+~470 s in 15 GB on 2 CPU cores (float32), so CI checks the element form's derivatives on drawn
+programs (tests/test_soa_derivatives.py) and the adjoint under it here; its gradient against
+``jax.vmap``'s on the closed loop is measured by sweeps/gradient_batchings.py
+(results/bench/NOTES.md).
 """
 
 from __future__ import annotations
@@ -87,39 +92,3 @@ def test_several_cotangent_rows_are_several_gradients():
         np.testing.assert_allclose(np.asarray(grads[r]), np.asarray(want), rtol=2e-5, atol=1e-7)
         np.testing.assert_allclose(np.asarray(total), np.asarray(t), rtol=1e-6)
 
-
-@pytest.mark.slow  # two float64 CPU compiles of the closed loop's gradient (model plant)
-def test_the_tuner_s_windows_by_hand_equal_value_and_grad(x64):
-    """The tuner's windows (mcg/coop on the figure-8, model plant, two vehicles, two windows): its
-    reverse mode by ``core.adjoint`` equals ``jax.value_and_grad`` through the checkpointed window
-    (float64, rtol 1e-6). Both batched by ``jax.vmap``: the element form of the same program
-    compiles for 476 s in 15 GB on 2 CPU cores (float32), so CI checks the element form's
-    derivatives on drawn programs (tests/test_soa_derivatives.py) and the adjoint under it above;
-    the GPU record (results/bench/tune_step) compares the two batchings on the paper's case."""
-    from mjx_quadarm.control import laws as C
-    from mjx_quadarm.loop import montecarlo as mc, scenarios as TR
-    from mjx_quadarm.model.params import nominal_params
-    from mjx_quadarm.plant.registry import make_plant
-    from mjx_quadarm.tune import objective as T
-    from mjx_quadarm.tune.windows import Windows, make_fleet
-
-    nom = nominal_params()
-    V = jax.tree_util.tree_map(np.asarray, nom.vehicle)
-    f = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), t)  # noqa: E731
-    ref, tmpl = f(nom.vehicle), f(T.project(C.mcg_gains(0.9), V))
-    raw0 = f(T.from_gains(tmpl, V))
-    scen = TR.SCENARIOS.index("figure8")
-    sp = TR.make_params("figure8", 1.5)
-    fleet = make_fleet(nom.vehicle, nom.actuator, [0.24, 0.4], [1.15, 0.8], [scen] * 2, [1.5] * 2,
-                       [float(sp.accel)] * 2, [0, 1], 1, mc.Perturbation(), jnp.float64)
-    win = Windows(make_plant("model"), "coop", 120, 40, 2, tmpl, ref, scenario=scen)
-    w = jnp.asarray([10.0, 10.0, 0.01, 100.0], jnp.float64)
-    anchors = jax.jit(win.anchors)(raw0, fleet)
-    want = jax.jit(win.reverse)(raw0, w, fleet, anchors)
-    got = jax.jit(lambda r, a: win.reverse_by_adjoint(r, w, fleet, a, jax.vmap))(raw0, anchors)
-    assert int(want.n_bad) == int(got.n_bad) == 0
-    assert float(got.loss) == pytest.approx(float(want.loss), rel=1e-12)
-    g_want = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(want.grads)])
-    g_got = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(got.grads)])
-    assert np.linalg.norm(g_want) > 0
-    np.testing.assert_allclose(g_got, g_want, rtol=1e-6, atol=1e-9 * np.abs(g_want).max())

@@ -226,6 +226,14 @@ def test_parallel_windows_equal_the_sequential_truncated_loss_and_gradient():
                             zip(jax.tree_util.tree_leaves(seq[0][1]), jax.tree_util.tree_leaves(seq[1][1]))])
     g_par = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(e.grads)])
     assert np.linalg.norm(g_par - g_seq) <= 1e-3 * np.linalg.norm(g_seq)
+    # the element form's reverse mode (core.adjoint: one step's VJP in a reverse loop), here batched
+    # by jax.vmap, is the same derivative of the same windows (float32: the same arithmetic in
+    # another order; its element form against jax.vmap measured at 1.0e-6 in norm, NOTES.md)
+    by_hand = _compiled("reverse", lambda r, a: win.reverse_by_adjoint(r, w, fleet, a, jax.vmap), raw0, anchors)
+    e2 = by_hand(raw0, anchors)
+    assert int(e2.n_bad) == 0 and float(e2.loss) == pytest.approx(float(e.loss), rel=1e-5)
+    g_hand = np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(e2.grads)])
+    assert np.linalg.norm(g_hand - g_par) <= 1e-4 * np.linalg.norm(g_par)
 
 
 @pytest.mark.slow  # two CPU compiles of the closed loop's gradient (on the model plant, the tuner's default)
