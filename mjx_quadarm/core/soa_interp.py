@@ -505,12 +505,8 @@ class _Interp:
             res, n = [], 0
             for a in avals:
                 if _explodable(a):
-                    size = int(np.prod(a.shape))
-                    e = np.empty(size, object)
-                    for i in range(size):
-                        e[i] = arrs[n + i]
-                    res.append(Exploded(e.reshape(a.shape)))
-                    n += size
+                    res.append(_exploded(arrs, n, a.shape))
+                    n += int(np.prod(a.shape))
                 else:
                     res.append(Batched(arrs[n]))
                     n += 1
@@ -608,12 +604,8 @@ class _Interp:
             vals, n, m = [], 0, 0
             for a, kind in zip(carry_avals, kinds):
                 if kind == "E":
-                    size = int(np.prod(a.shape))
-                    e = np.empty(size, object)
-                    for i in range(size):
-                        e[i] = elems[n + i]
-                    vals.append(Exploded(e.reshape(a.shape)))
-                    n += size
+                    vals.append(_exploded(elems, n, a.shape))
+                    n += int(np.prod(a.shape))
                 else:
                     vals.append(Batched(big[m]))
                     m += 1
@@ -689,6 +681,15 @@ def _bind(eqn, vals):
     params = eqn.primitive.get_bind_params(eqn.params)
     subfuns, params = params if isinstance(params, tuple) else ((), params)  # older JAX: (functions, params)
     return eqn.primitive.bind(*subfuns, *vals, **params)
+
+
+def _exploded(elems, start: int, shape) -> Exploded:
+    """An array of ``shape`` from the elements ``elems[start:start + size]`` (in C order)."""
+    size = int(np.prod(shape))
+    e = np.empty(size, object)
+    for i in range(size):
+        e[i] = elems[start + i]
+    return Exploded(e.reshape(shape))
 
 
 def _pack(elems):
