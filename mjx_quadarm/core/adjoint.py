@@ -6,8 +6,9 @@ whole window's forward pass, its residuals and its transposed loop. ``sum_and_gr
 the same derivative from two loops whose bodies are one step each: the forward loop (the step,
 its carry kept) and the reverse loop (``jax.vjp`` of that step at the kept carry, which recomputes
 the step's linearization, as a checkpoint per step does). Batched by ``core.soa.vmap`` each body
-is one step's element program, not a whole checkpointed window's, so the element form compiles
-what it compiles for a forward step, about three times over, once.
+is one step's element program, not a whole checkpointed window's. Its compile is still far more
+than a forward step's: XLA's fusion passes grow with the square of a fusion's size (measured:
+docs/performance.md, "Derivatives in element form").
 
 What is differentiated: ``params``'s inexact leaves (the rest, and every integer or boolean leaf of
 the carry, ride along undifferentiated); the carry's initial value is held fixed (the tuner's
