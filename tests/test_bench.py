@@ -1,4 +1,4 @@
-"""quadarm bench's tables (pure pandas: no timing here; speed is measured by the bench itself)."""
+"""quadarm bench's tables and op counts (no timing here; speed is measured by the bench itself)."""
 
 import numpy as np
 import pandas as pd
@@ -59,3 +59,24 @@ def test_an_unknown_batching_is_one_line(tmp_path, capsys):
     assert cli.main(["bench", "--batching", "vmap,simd", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "batching" in err[0] and "simd" in err[0], err
+
+
+def test_operations_are_counted_once_and_only_where_they_are_used():
+    """The op count (``bench.ops``): a dot counts its multiply-adds, a repeated operation once (XLA's
+    CSE), a dead one not at all, data movement apart; the loop's step has its named stages."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_quadarm.bench import ops
+
+    def f(m, v):
+        dead = jnp.exp(v)  # noqa: F841  unused: dropped
+        with jax.named_scope("here"):
+            w = m @ v  # 3 x (3 mul + 2 add)
+        return jnp.sin(w) + jnp.sin(w), v[0:2]  # sin once (3) + add (3); the slice is a move
+
+    c, m = ops.count(jax.make_jaxpr(f)(jnp.ones((3, 3)), jnp.ones(3)).jaxpr)
+    assert dict(c) == {"here": 15, "(top)": 6} and sum(m.values()) == 2
+    r = ops.ops_by_stage("model", depth=1)
+    assert {"terms", "estimate", "feedforward", "control", "observe", "actuate"} <= set(r["stages"])
+    assert r["stages"]["actuate"] > r["stages"]["control"] > 0 and r["total"] == sum(r["stages"].values())
