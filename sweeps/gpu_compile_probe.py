@@ -14,7 +14,7 @@ from mjx_quadarm.plant.registry import make_plant
 
 label = sys.argv[1]
 batch = int(sys.argv[2]) if len(sys.argv) > 2 else 4096
-rate, t_compile = bench.closed_loop_rate(make_plant("model"), "model", "mcg", "coop", batch, 200, 2, "soa")
+rate, t_compile, t_trace = bench.closed_loop_rate(make_plant("model"), "model", "mcg", "coop", batch, 200, 2, "soa")
 print(json.dumps({"what": "compile_probe", "label": label, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-                  "device": jax.devices()[0].device_kind, "batch": batch, "compile_s": t_compile,
+                  "device": jax.devices()[0].device_kind, "batch": batch, "compile_s": t_compile, "trace_s": t_trace,
                   "us_per_step": batch / rate * 1e6}), flush=True)

@@ -106,13 +106,13 @@ if what == "physics":
                 t0 = time.perf_counter()
                 try:
                     if kind == "physics":
-                        rate, t_compile = bench.physics_rate(plant, batch, n_steps, 3, batching)
+                        rate, t_compile, t_trace = bench.physics_rate(plant, batch, n_steps, 3, batching)
                     else:
-                        rate, t_compile = bench.closed_loop_rate(plant, plant_name, "mcg", "coop", batch, n_steps,
-                                                                 3, batching)
+                        rate, t_compile, t_trace = bench.closed_loop_rate(plant, plant_name, "mcg", "coop", batch,
+                                                                          n_steps, 3, batching)
                 except Exception as e:  # noqa: BLE001  record and go on
                     emit(what=kind, plant=plant_name, batching=batching, batch=batch, error=str(e)[:300])
                     continue
                 emit(what=kind, plant=plant_name, batching=batching, batch=batch, n_steps=n_steps,
-                     steps_per_s=rate, us_per_step=batch / rate * 1e6, compile_s=t_compile,
+                     steps_per_s=rate, us_per_step=batch / rate * 1e6, compile_s=t_compile, trace_s=t_trace,
                      wall_s=time.perf_counter() - t0)

@@ -197,6 +197,8 @@ def _kill_loop(tmp_path, fake: bool, iterations: int, window_s: tuple = (0.05, 0
 
     ref_events = read_log(ref)
     assert [e["event"] for e in ref_events] == ["started", "compiled"] + ["chunk"] * 6 + ["finished"]
+    if not fake:  # the real program's tracing timed apart from XLA's compile
+        assert 0 < ref_events[1]["trace_s"] < ref_events[1]["seconds"]
     assert sum(e["rollouts"] for e in ref_events if e["event"] == "chunk") == 12 == ref_events[-1]["rollouts_computed"]
     events = read_log(out)
     assert events[-1]["event"] == "finished" and {e["chunk"] for e in events if e["event"] == "chunk"} <= set(range(6))

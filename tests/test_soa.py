@@ -104,38 +104,6 @@ def test_element_form_has_no_small_array_ops():
     assert "dot_general" in jax.jit(jax.vmap(f)).lower(m, v).as_text()
 
 
-def _elementwise_ops(fn, *args):
-    """Arithmetic operations (not data movement) in ``fn``'s element-form program."""
-    hlo = jax.jit(soa.vmap(fn)).lower(*args).as_text()
-    return sum(hlo.count(f"stablehlo.{op} ") for op in ("multiply", "add", "subtract", "divide", "sine"))
-
-
-def test_one_operation_on_the_same_elements_is_emitted_once():
-    """Common subexpressions (the same operation on the same elements, as a law and the plant
-    evaluating the same rotation) are emitted once; zeros divided fold to zero, as zeros multiplied
-    do; the values stay those of jax.vmap."""
-    def twice(x):
-        return jnp.sin(x[0] * x[1]) + jnp.sin(x[0] * x[1]) * x[2]
-
-    def once(x):
-        s = jnp.sin(x[0] * x[1])
-        return s + s * x[2]
-
-    x = jnp.linspace(0.1, 2.0, 12).reshape(4, 3)
-    assert _elementwise_ops(twice, x) == _elementwise_ops(once, x) == 4
-    np.testing.assert_array_equal(jax.jit(soa.vmap(twice))(x), jax.jit(jax.vmap(twice))(x))
-    # a scan's body is its own trace: what its body computes is not taken from outside, nor leaks out
-    def scanned(x):
-        outer = jnp.cos(x[0] * x[1])
-        body = lambda c, _: (c + jnp.cos(x[0] * x[1]) * c, None)  # noqa: E731
-        return jax.lax.scan(body, x[2], None, length=3)[0] + outer + jnp.cos(x[0] * x[1])
-
-    np.testing.assert_allclose(jax.jit(soa.vmap(scanned))(x), jax.jit(jax.vmap(scanned))(x), rtol=1e-6)
-    zeros = lambda x: jnp.stack([0.0 * x[0], x[1]]) / x[2]  # noqa: E731
-    assert _elementwise_ops(zeros, x) == 1  # x1 / x2 only: 0 / x2 folded
-    np.testing.assert_array_equal(jax.jit(soa.vmap(zeros))(x), jax.jit(jax.vmap(zeros))(x))
-
-
 def test_bad_in_axes_are_one_line_errors():
     with pytest.raises(ValueError, match="in_axes"):
         soa.vmap(lambda a: a, in_axes=(1,))(jnp.ones((3, 2)))
@@ -147,12 +115,9 @@ def test_bad_in_axes_are_one_line_errors():
 #: square amplify last-bit differences beyond ``row_tolerance.RTOL``: measured on this spec (2-core
 #: AMD EPYC), jax.vmap under SSE4_2 against AVX2 code generation differs by 2.6e-4 in row 15's
 #: max_alpha2_rad, the element form against jax.vmap by 1.5e-3 at most (row 17's max_tau_a2_nm;
-#: every other column within RTOL). They are compared at 3x that. Since the element form emits a
-#: repeated operation once and folds zeros divided, row 16's max_roll_deg differs by 3.5e-4 (in
-#: float64 the two programs agree to 2.2e-8 over 300 steps of mcg/coop: rounding amplified, not a
-#: different program); it is compared at 2.9x that.
-COLUMN_RTOL = {"max_alpha2_rad": 5e-3, "max_tau_a1_nm": 5e-3, "max_tau_a2_nm": 5e-3, "max_roll_deg": 1e-3}
-ARM_COLUMNS = tuple(COLUMN_RTOL)
+#: every other column within RTOL). They are compared at 3x that.
+ARM_COLUMNS = ("max_alpha2_rad", "max_tau_a1_nm", "max_tau_a2_nm")
+ARM_RTOL = 5e-3
 
 
 @pytest.mark.slow
@@ -160,7 +125,7 @@ ARM_COLUMNS = tuple(COLUMN_RTOL)
 def test_sweep_rows_in_element_form_equal_vmap(tmp_path):
     """Every scenario, law and swing mode and the estimator on plant = "model" with Monte-Carlo
     vehicles and sensor noise, batched both ways: rows within ``row_tolerance`` (the arm channel's
-    peaks and the roll peak within ``COLUMN_RTOL``); one metric moved by 1e-3 in one row fails the comparison."""
+    peaks within ``ARM_RTOL``); one metric moved by 1e-3 in one row fails the comparison."""
     import row_tolerance
 
     from mjx_quadarm.sweep import engine, spec as S, store
@@ -212,10 +177,10 @@ horizon_s = 9.5
     skip = row_tolerance.NOT_RESULTS | {"config_hash"}
     bad = row_tolerance.mismatches(rows["vmap"], rows["soa"], ["row"], skip | set(ARM_COLUMNS))
     assert not bad, "\n".join(bad[:20])
-    # the arm channel's peaks and the roll peak amplify last-bit differences more than the rest (COLUMN_RTOL)
-    for c, rtol in COLUMN_RTOL.items():
+    # the arm channel's peaks amplify last-bit differences more than the rest (see ARM_COLUMNS)
+    for c in ARM_COLUMNS:
         a, b = rows["vmap"].sort_values("row")[c].to_numpy(), rows["soa"].sort_values("row")[c].to_numpy()
-        assert np.all(np.abs(a - b) <= rtol * np.abs(a) + 1e-6), (c, np.max(np.abs(a - b) / np.abs(a)))
+        assert np.all(np.abs(a - b) <= ARM_RTOL * np.abs(a) + 1e-6), (c, np.max(np.abs(a - b) / np.abs(a)))
     moved = rows["vmap"].copy()
     moved.loc[moved.index[0], "rms_error_m"] *= 1.001
     assert row_tolerance.mismatches(moved, rows["soa"], ["row"], skip | set(ARM_COLUMNS))

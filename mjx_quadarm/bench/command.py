@@ -111,7 +111,7 @@ def run(args) -> int:
                      batchings=batchings)
     per_batch, best = bench.ratios(df)
     print(format_table(df[["kind", "plant", "batching", "batch", "n_steps", "steps_per_s", "us_per_step", "compile_s",
-                           "workers"]]))
+                           "trace_s", "workers"]]))
     print()
     print(format_table(bench.proxy_table(df)))
     print()

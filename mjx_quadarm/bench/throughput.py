@@ -55,6 +55,18 @@ def _inputs(batch: int, controller: str, n_steps: int, mode: str = "none"):
     return row_inputs(rows)
 
 
+def _compiled(jitted, args: tuple, options: dict | None = None):
+    """``(compiled, seconds in all, of them tracing and lowering)`` of ``jitted`` at ``args``."""
+    from mjx_quadarm.core.numerics import precise
+
+    with precise():
+        t0 = time.perf_counter()
+        lowered = jitted.lower(*args)
+        t1 = time.perf_counter()
+        compiled = lowered.compile(options or {})
+    return compiled, time.perf_counter() - t0, t1 - t0
+
+
 def _time(fn, args, repeats: int):
     import jax
 
@@ -81,14 +93,9 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     mc = monte_carlo(spec)
     args = jax.device_put(_inputs(batch, controller, n_steps, mode))
     carry = jax.tree_util.tree_map(lambda s: jax.numpy.zeros(s.shape, s.dtype), prog.carry_shape(mc, args))
-    t0 = time.perf_counter()
-    from mjx_quadarm.core.numerics import precise
-
-    with precise():
-        compiled = jax.jit(prog.__call__).lower(mc, args, carry, np.int32(0)).compile(
-            compiler_options(jax.devices()[0].platform, batching))
-    t_compile = time.perf_counter() - t0
-    return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile
+    compiled, t_compile, t_trace = _compiled(jax.jit(prog.__call__), (mc, args, carry, np.int32(0)),
+                                             compiler_options(jax.devices()[0].platform, batching))
+    return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile, t_trace
 
 
 def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows: int = 2, start_steps: int = 150):
@@ -99,7 +106,6 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
     import jax.numpy as jnp
 
     from mjx_quadarm.control import laws as C
-    from mjx_quadarm.core.numerics import precise
     from mjx_quadarm.loop import montecarlo as mc
     from mjx_quadarm.loop import scenarios as traj
     from mjx_quadarm.model.params import nominal_params
@@ -119,13 +125,11 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
                        [scen] * batch, [1.5] * batch, [float(sp.accel)] * batch, i, 1, mc.Perturbation())
     w = jnp.asarray([10.0, 10.0, 0.01, 100.0])
     anchors = jax.jit(win.anchors)(raw, fleet)
-    t0 = time.perf_counter()
-    with precise():  # as the tuner compiles it (tune.run.compile_objective)
-        compiled = jax.jit(win.reverse).lower(raw, w, fleet, anchors).compile(
-            compiler_options=compiler_options(jax.default_backend(), "reverse"))
-    t_compile = time.perf_counter() - t0
+    # as the tuner compiles it (tune.run.compile_objective)
+    compiled, t_compile, t_trace = _compiled(jax.jit(win.reverse), (raw, w, fleet, anchors),
+                                             compiler_options(jax.default_backend(), "reverse"))
     seconds = _time(lambda a: compiled(*a), (raw, w, fleet, anchors), repeats)
-    return batch * n_windows * window_steps / seconds, t_compile
+    return batch * n_windows * window_steps / seconds, t_compile, t_trace
 
 
 def physics_rate(plant, batch: int, n_steps: int, repeats: int, batching: str = "vmap"):
@@ -153,13 +157,8 @@ def physics_rate(plant, batch: int, n_steps: int, repeats: int, batching: str = 
 
     fn = BATCHINGS[batching](one)
     args = jax.device_put((inp.m_p, inp.l_p))
-    t0 = time.perf_counter()
-    from mjx_quadarm.core.numerics import precise
-
-    with precise():
-        compiled = jax.jit(lambda a: fn(*a)).lower(args).compile()
-    t_compile = time.perf_counter() - t0
-    return batch * n_steps / _time(compiled, args, repeats), t_compile
+    compiled, t_compile, t_trace = _compiled(jax.jit(lambda a: fn(*a)), (args,))
+    return batch * n_steps / _time(compiled, args, repeats), t_compile, t_trace
 
 
 # ---------------------------------------------------------------------------------------------- cost proxies
@@ -369,7 +368,8 @@ def bench(plants=("tendon", "rigid", "model"), batches=None, controller: str = "
                 rate, nw = cpu_baseline_rate(plant_name, controller, mode, b, cpu_steps, workers)
                 progress(f"{plant_name:6s} {'cpu_mujoco_c':12s} batch {b:>7d}: {rate:.3g} steps/s ({nw} workers)")
                 records.append({**common, "kind": "cpu_mujoco_c", "plant": plant_name, "batching": "", "batch": b,
-                                "n_steps": cpu_steps, "steps_per_s": rate, "compile_s": np.nan, "workers": nw,
+                                "n_steps": cpu_steps, "steps_per_s": rate, "compile_s": np.nan, "trace_s": np.nan,
+                                "workers": nw,
                                 "error": ""})
                 _write_partial(records, out, on_gpu, proxies_only)
     df = _write_partial(records, out, on_gpu, proxies_only)
@@ -400,18 +400,18 @@ def _bench_point(plant, plant_name, controller, mode, b, n_steps, repeats, batch
                      f"{p['bytes_per_vstep']:.3g} bytes per vehicle-step, {p['n_fusions']} fusions, "
                      f"{p['n_custom_calls']} custom calls, {p['n_while']} while loops, "
                      f"carry {p['carry_bytes_per_vehicle']:.0f} bytes")
-        rate, t_compile, error = np.nan, np.nan, ""
+        rate, t_compile, t_trace, error = np.nan, np.nan, np.nan, ""
         if not proxies_only:
             try:
-                rate, t_compile = fn()
+                rate, t_compile, t_trace = fn()
                 progress(f"{tag} {kind:12s} batch {b:>7d}: {rate:.3g} steps/s, {b / rate * 1e6:.1f} us a step "
-                         f"(compile {t_compile:.1f} s)")
+                         f"(compile {t_compile:.1f} s, of it tracing {t_trace:.1f} s)")
             except Exception as e:  # out of memory at the largest batches: record and go on
                 progress(f"{tag} {kind:12s} batch {b:>7d}: failed ({type(e).__name__})")
                 error = str(e)[:200]
         records.append({**common, "kind": kind, "plant": plant_name, "batching": batching, "batch": b,
                         "n_steps": n_steps, "steps_per_s": rate, "us_per_step": b / rate * 1e6,
-                        "compile_s": t_compile, "workers": 0, "error": error, **p})
+                        "compile_s": t_compile, "trace_s": t_trace, "workers": 0, "error": error, **p})
     return records
 
 

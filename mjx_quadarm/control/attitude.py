@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 
 def hat(w):
@@ -30,10 +29,10 @@ def desired_rotation(force_dir, yaw):
     equals ``psi_d`` exactly, whatever the tilt (eq. 18 makes it exact only at level).
     Valid for tilts below 90 deg.
     """
-    z_b = force_dir * lax.rsqrt(jnp.sum(force_dir * force_dir))  # one rsqrt, no division (GPU)
+    z_b = force_dir / jnp.linalg.norm(force_dir)
     y_c = jnp.stack([-jnp.sin(yaw), jnp.cos(yaw), jnp.zeros_like(yaw)])
     x_b = jnp.cross(y_c, z_b)
-    x_b = x_b * lax.rsqrt(jnp.sum(x_b * x_b))
+    x_b = x_b / jnp.linalg.norm(x_b)
     y_b = jnp.cross(z_b, x_b)
     return jnp.stack([x_b, y_b, z_b], axis=1)
 

@@ -125,9 +125,8 @@ def update(p: RLSParams, s: RLSState, terms: dyn.Terms, slope: dyn.Terms, mp_mod
     ``k-1 -> k`` (the caller sets it after each plant step: ``applied``)."""
     dtype = q.dtype
     coef = tuple(jnp.asarray(c, dtype) for c in butterworth2(p.cutoff_hz, dt))
-    inv_dt = 1.0 / dt  # one division, then products (a GPU's division is several instructions)
-    qdd_rates = (qd - s.qd_prev2) * (0.5 * inv_dt)  # central difference at k-1
-    qdd_positions = (q - 2.0 * s.q_prev + s.q_prev2) * (inv_dt * inv_dt)
+    qdd_rates = (qd - s.qd_prev2) / (2.0 * dt)  # central difference at k-1
+    qdd_positions = (q - 2.0 * s.q_prev + s.q_prev2) / (dt * dt)
     qdd = jnp.where(jnp.asarray(p.acceleration) == 1, qdd_positions, qdd_rates)
     base, sl = s.base_prev, s.slope_prev
     phi = sl.M @ qdd + sl.h + sl.G  # eps(1) - eps(0)
@@ -140,7 +139,7 @@ def update(p: RLSParams, s: RLSState, terms: dyn.Terms, slope: dyn.Terms, mp_mod
     excited = (jnp.linalg.norm(acc_f[0:3]) > p.accel_gate) & (s.k >= p.warmup_steps)
     lam = jnp.asarray(p.forgetting, dtype)
     denom = lam + s.gamma * jnp.dot(phi_f, phi_f)
-    gain = phi_f * (s.gamma / denom)  # K_RLS (10,)
+    gain = s.gamma * phi_f / denom  # K_RLS (10,)
     m_new = jnp.clip(s.m_hat + jnp.dot(gain, xi_f - phi_f * s.m_hat), p.m_min, p.m_max)
     gamma_new = (s.gamma - jnp.dot(gain, phi_f) * s.gamma) / lam
     ok = excited & jnp.isfinite(m_new) & jnp.isfinite(gamma_new)

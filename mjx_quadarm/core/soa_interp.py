@@ -130,7 +130,6 @@ class _Interp:
         self.B = B
         self.pack, self.keep_remat = bool(pack), bool(keep_remat)
         self.fallbacks: dict[str, int] = {}
-        self.memo: dict = {}  # elementwise operations emitted (``_memo_key``)
 
     # ------------------------------------------------------------------ conversions
     def elem_b(self, e, dtype):
@@ -202,12 +201,6 @@ class _Interp:
                         return np.zeros((), dtype)[()]
                     if c == 1 and o.dtype == dtype:
                         return o
-        elif name == "div":  # 0 / x = 0, as x * 0 = 0 above (the structural zeros of a factorization)
-            a, b = elems
-            if _is_const(a) and np.issubdtype(np.asarray(a).dtype, np.floating) and a == 0:
-                return np.zeros((), dtype)[()]
-            if _is_const(b) and b == 1 and a.dtype == dtype:
-                return a
         elif name == "select_n":
             if _is_const(elems[0]):
                 return elems[1 + int(elems[0])]
@@ -217,11 +210,6 @@ class _Interp:
             return elems[0]
         elif name in ("stop_gradient", "copy", "copy_p"):
             return elems[0]
-        key = self._memo_key(prim, params, elems)
-        if key is not None:
-            hit = self.memo.get(key)
-            if hit is not None:
-                return hit[0]
         shaped = [e for e in elems if not _is_const(e)]
         if any(e.shape == (self.B,) for e in shaped):
             elems = [e if _is_const(e) or e.shape == (self.B,) else lax.broadcast_in_dim(e, (self.B,), ())
@@ -229,25 +217,7 @@ class _Interp:
             if name == "select_n":  # the cases must have one shape
                 elems = elems[:1] + [jnp.full((self.B,), e, dtype) if _is_const(e) else e for e in elems[1:]]
         out = prim.bind(*elems, **params)
-        if key is not None:  # the inputs and the trace held, so that no id in the key is reused
-            self.memo[key] = (out, elems, _current_trace())
         return out
-
-    def _memo_key(self, prim, params, elems):
-        """What identifies one elementwise operation: the primitive, its parameters, its inputs (by
-        identity, constants by value) and the trace it is bound in (a scan's body, a branch), or None
-        where a parameter is not hashable. One operation on the same elements is emitted once
-        (common-subexpression elimination), as XLA would merge it later, so the emitted program is
-        smaller to lower and compile."""
-        if _trace_ctx is None:
-            return None
-        try:
-            ps = tuple(sorted(params.items()))
-            hash(ps)
-        except TypeError:
-            return None
-        ins = tuple(("c", np.asarray(e).dtype.str, np.asarray(e).tobytes()) if _is_const(e) else id(e) for e in elems)
-        return (id(_current_trace()), prim, ps, ins)
 
     def const_eval(self, prim, params, vals):
         fast = _NUMPY.get(prim.name)
@@ -697,17 +667,6 @@ try:  # the equations' named scopes (``jax.named_scope``) into the HLO's metadat
     from jax._src import source_info_util as _siu
 except ImportError:  # pragma: no cover  a JAX without it: no scopes, the same program
     _siu = None
-
-
-try:  # the trace operations are bound in now (common-subexpression elimination keys on it)
-    from jax._src.core import trace_ctx as _trace_ctx
-except ImportError:  # pragma: no cover  a JAX without it: no elimination, the same program
-    _trace_ctx = None
-
-
-def _current_trace():
-    """The JAX trace operations are bound in now (an emitted result belongs to it)."""
-    return _trace_ctx.trace
 
 
 def _source_of(eqn):

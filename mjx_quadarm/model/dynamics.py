@@ -17,8 +17,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jax import lax
 
 from mjx_quadarm.model import kinematics as kin
 from mjx_quadarm.model.params import VehicleParams
@@ -273,24 +271,15 @@ def _terms_of_chain(v: VehicleParams, ch: Chain, dtype) -> tuple[Terms, Terms]:
     masses = jnp.stack([jnp.asarray(v.m0), jnp.asarray(v.m1), jnp.asarray(v.m2), jnp.asarray(v.mp)]).astype(dtype)
     inertia = jnp.stack([jnp.asarray(v.I0), jnp.asarray(v.I1), jnp.asarray(v.I2)]).astype(dtype)  # (3 bodies, 3)
     Jp, a_p = ch.Jv[3], ch.a[3]
-    Jv, Jw = ch.Jv[:3], ch.Jw_body
-    rigid_M = jnp.einsum("b,bim,bin->mn", masses[:3], Jv, Jv) + jnp.einsum("bi,bim,bin->mn", inertia, Jw, Jw)
+    rigid_M = jnp.einsum("b,bim,bin->mn", masses[:3], ch.Jv[:3], ch.Jv[:3])
+    rigid_M = rigid_M + jnp.einsum("bi,bim,bin->mn", inertia, ch.Jw_body, ch.Jw_body)
     Iw = inertia * ch.w_body
     moment = inertia * ch.w_dot_body + jnp.cross(ch.w_body, Iw)
-    rigid_h = jnp.einsum("b,bim,bi->m", masses[:3], Jv, ch.a[:3]) + jnp.einsum("bim,bi->m", Jw, moment)
-    rigid_G = v.g * jnp.einsum("b,bm->m", masses[:3], Jv[:, 2])
-    slope = Terms(symmetric_from_lower(Jp.T @ Jp), Jp.T @ a_p, v.g * Jp[2])
-    M = symmetric_from_lower(rigid_M) + masses[3] * slope.M
-    return Terms(M, rigid_h + masses[3] * slope.h, rigid_G + masses[3] * slope.G), slope
-
-
-def symmetric_from_lower(A):
-    """The symmetric matrix of ``A``'s lower triangle (``A`` symmetric up to rounding, as eq. 8's
-    ``M = J^T diag(m) J``): symmetric by construction, and the upper triangle's products are dead
-    code, which XLA drops from the element form's program (``core.soa``: each entry an operation of
-    its own), so ``M`` costs its 55 distinct entries, not 100."""
-    lower = np.tri(A.shape[-1], dtype=bool)  # a constant mask: one select an entry, folded in element form
-    return jnp.where(lower, A, A.T)
+    rigid_h = jnp.einsum("b,bim,bi->m", masses[:3], ch.Jv[:3], ch.a[:3]) + jnp.einsum("bim,bi->m", ch.Jw_body, moment)
+    rigid_G = v.g * jnp.einsum("b,bm->m", masses[:3], ch.Jv[:3, 2])
+    slope = Terms(Jp.T @ Jp, Jp.T @ a_p, v.g * Jp[2])
+    M = rigid_M + masses[3] * slope.M
+    return Terms(0.5 * (M + M.T), rigid_h + masses[3] * slope.h, rigid_G + masses[3] * slope.G), slope
 
 
 def inv2(A):
@@ -304,21 +293,20 @@ def solve_spd(A, b):
     Cholesky factorization written out element by element: no LAPACK call and no loop in the
     compiled program, so it fuses under ``vmap`` and reverse mode goes straight through it
     (``jnp.linalg.solve`` is an LU with pivoting: a custom call and, for its permutation, a
-    ``while_loop`` per solve). One reciprocal square root a column, then products only, in place of
-    square roots and divisions (a GPU's division is a sequence of several instructions)."""
+    ``while_loop`` per solve)."""
     n = A.shape[-1]
     L = [[None] * n for _ in range(n)]
-    inv_d = [None] * n  # 1 / L_jj: one reciprocal square root a column, then only products
     for j in range(n):
-        inv_d[j] = lax.rsqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        d = jnp.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        L[j][j] = d
         for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv_d[j]
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
     y = []
     for i in range(n):
-        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) * inv_d[i])
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
     x = [None] * n
     for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) * inv_d[i]
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
     return jnp.stack(x)
 
 

@@ -132,10 +132,12 @@ def _run_chunks(spec: SweepSpec, rows, mine, h: str, local, out: Path, progress:
         msg = (f"{spec.name}: {n_programs} sweep program compiled for the {spec.plant} plant "
                f"({len(rows)} rows of {rows['scenario'].nunique()} scenarios and "
                f"{rows[['controller', 'mode', 'estimator']].drop_duplicates().shape[0]} controller variants; batch "
-               f"{comp.batch}, {comp.compile_s:.1f} s)" if comp.new else
+               f"{comp.batch}, {comp.compile_s:.1f} s: {comp.trace_s:.1f} s tracing, "
+               f"{comp.compile_s - comp.trace_s:.1f} s XLA)" if comp.new else
                f"{spec.name}: reusing this process's sweep program for the {spec.plant} plant (batch {comp.batch})")
         print(msg, file=sys.stderr, flush=True)
-        log("compiled", seconds=comp.compile_s if comp.new else 0.0, batch=comp.batch, new=bool(comp.new))
+        log("compiled", seconds=comp.compile_s if comp.new else 0.0, trace_s=comp.trace_s if comp.new else 0.0,
+            batch=comp.batch, new=bool(comp.new))
         bar.set_description(spec.name)
         try:
             for c in mine:

@@ -293,6 +293,7 @@ class Compiled(NamedTuple):
     bytes: int
     compile_s: float
     new: bool  # compiled by this call (not found in this process's cache)
+    trace_s: float = 0.0  # of compile_s: tracing and lowering to StableHLO (the rest: XLA's compile)
 
 
 def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: float) -> Compiled:
@@ -314,6 +315,7 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
                                                                sharding=replicated), monte_carlo(spec))
     t0 = time.perf_counter()
     new = False
+    trace_s = 0.0
     while True:
         batch = max(nd, -(-batch // nd) * nd)
         key = structure + (batch,)
@@ -329,14 +331,17 @@ def compile_program(plant, spec, sample, devices, batch: int, budget_bytes: floa
                 prog.carry_shape(mc, args))
             k0 = jax.ShapeDtypeStruct((), np.int32)
             with precise():
-                fn = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0).compile(
-                    compiler_options(devices[0].platform, batching))
+                t_trace = time.perf_counter()
+                lowered = jax.jit(prog.__call__, donate_argnums=(2,) if gpu else ()).lower(mc, args, carry, k0)
+                trace_s += time.perf_counter() - t_trace
+                fn = lowered.compile(compiler_options(devices[0].platform, batching))
             hit = _COMPILED[key] = (fn, prog)
         fn, prog = hit
         ma = fn.memory_analysis()  # per device for a sharded program
         per_device = 0 if ma is None else (ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
         if per_device <= budget_bytes:
-            return Compiled(fn, prog, batch, sharding, replicated, int(per_device), time.perf_counter() - t0, new)
+            return Compiled(fn, prog, batch, sharding, replicated, int(per_device), time.perf_counter() - t0, new,
+                            trace_s)
         if batch <= nd:
             raise SpecError(f"sweep.memory_budget_mb: one rollout per device needs {per_device / 2**20:.1f} MB, more "
                             f"than the budget of {budget_bytes / 2**20:.1f} MB")

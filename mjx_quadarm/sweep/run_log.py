@@ -6,7 +6,8 @@ Every event has ``event``, ``time`` (UTC, ISO 8601), ``process`` and ``processes
 
 - ``started``: ``spec``, ``config_hash``, ``rows``, ``chunks`` (of the plan), ``chunks_todo`` (this
   process's missing ones), ``devices``, ``platform``;
-- ``compiled``: ``seconds``, ``batch``, ``new`` (false: this process's program reused);
+- ``compiled``: ``seconds`` (tracing, lowering and XLA's compile), ``trace_s`` (of them, tracing and
+  lowering to StableHLO), ``batch``, ``new`` (false: this process's program reused);
 - ``chunk``: ``chunk``, ``rollouts``, ``batch``, ``seconds``, ``vehicle_steps``, ``steps_per_s``,
   ``rollouts_per_s``;
 - ``finished``: ``seconds`` (the whole call), ``rollouts_computed``, ``vehicle_steps``,
