@@ -86,6 +86,31 @@ def test_a_gradient_through_a_checkpointed_scan_matches_vmap():
     assert fn.last_fallbacks == {}
 
 
+@pytest.mark.parametrize("every", [1, 3, 7])
+def test_a_program_cut_into_pieces_is_the_same_program(monkeypatch, every):
+    """``FENCE_EVERY``: barriers in the emitted program (inside a scan's body too), the same values
+    and the same gradient as uncut and as ``jax.vmap``."""
+    from mjx_quadarm.core import soa_interp
+
+    def f(x, y):
+        def body(c, _):
+            a = jnp.sin(c) * y
+            b = jnp.cos(a) + c @ jnp.ones((3, 3))
+            return a + b * 0.1, jnp.sum(b)
+
+        return jax.lax.scan(body, x, None, length=4)
+
+    x, y = jnp.arange(12.0).reshape(4, 3) / 10, jnp.linspace(0, 1, 3)
+    loss = lambda g: lambda x: jnp.sum(g(f, in_axes=(0, None))(x, y)[1])  # noqa: E731
+    ref, g_ref = jax.vmap(f, in_axes=(0, None))(x, y), jax.grad(loss(jax.vmap))(x)
+    monkeypatch.setattr(soa_interp, "FENCE_EVERY", every)
+    assert "optimization_barrier" in str(jax.make_jaxpr(soa.vmap(f, in_axes=(0, None)))(x, y))
+    got, g_got = soa.vmap(f, in_axes=(0, None))(x, y), jax.grad(loss(soa.vmap))(x)
+    for a, b in zip(ref, got):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(g_ref), np.asarray(g_got), rtol=1e-5, atol=1e-6)
+
+
 def test_a_changed_constant_is_seen():
     """The comparison can fail: one constant moved by 1e-3 breaks it."""
     args = _args()

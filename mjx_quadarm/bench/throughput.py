@@ -98,10 +98,11 @@ def closed_loop_rate(plant, plant_name: str, controller: str, mode: str, batch: 
     return batch * n_steps / _time(lambda a: compiled(mc, a, carry, np.int32(0)), args, repeats), t_compile, t_trace
 
 
-def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows: int = 2, start_steps: int = 150):
+def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows: int = 2, start_steps: int = 150,
+                  batching: str = "vmap"):
     """The tuner's gradient (``tune.windows.Windows.reverse``: reverse mode through ``n_windows``
-    windows of ``window_steps`` steps per vehicle, mcg/coop on the figure-8, all side by side), per
-    vehicle-step of the windows; the anchoring forward rollout is not timed."""
+    windows of ``window_steps`` steps per vehicle, mcg/coop on the figure-8, all side by side, batched
+    by ``batching``), per vehicle-step of the windows; the anchoring forward rollout is not timed."""
     import jax
     import jax.numpy as jnp
 
@@ -118,7 +119,7 @@ def gradient_rate(plant, batch: int, window_steps: int, repeats: int, n_windows:
     tmpl = f32(T.project(C.mcg_gains(0.9), jax.tree_util.tree_map(np.asarray, nom.vehicle)))
     raw = f32(T.from_gains(tmpl, ref))
     scen = traj.SCENARIOS.index("figure8")
-    win = Windows(plant, "coop", start_steps, window_steps, n_windows, tmpl, ref, scenario=scen)
+    win = Windows(plant, "coop", start_steps, window_steps, n_windows, tmpl, ref, scenario=scen, batching=batching)
     sp = traj.make_params("figure8", 1.5)
     i = np.arange(batch)
     fleet = make_fleet(nom.vehicle, nom.actuator, 0.10 + 0.40 * (i % 9) / 8, 0.50 + 1.50 * (i % 7) / 6,

@@ -142,7 +142,10 @@ def _with_derivatives(primal, one, inputs, axes, B, reverse_only: bool):
         args = list(xs) + [ts[i] for i in diff_in]
         arg_axes = list(axes) + [axes[i] for i in diff_in]
         closed = _traced(per, args, arg_axes)
-        got, _ = _interpret(closed.jaxpr, closed.consts, args, arg_axes, B, pack=False, keep_remat=True)
+        # no cuts (``soa_interp.FENCE_EVERY``): one barrier over primal and tangent elements would
+        # leave JAX's linearization of this program unable to tell the two apart
+        got, _ = _interpret(closed.jaxpr, closed.consts, args, arg_axes, B, pack=False, keep_remat=True,
+                            fence_every=None)
         outs, rest = got[:len(kinds)], iter(got[len(kinds):])
         tangents = [next(rest) if inexact else np.zeros((B, *shape), jax.dtypes.float0) for inexact, shape in kinds]
         return outs, tangents

@@ -19,6 +19,13 @@ from jax.extend import core as jcore
 #: series) stay batched arrays and go through ``jax.vmap``.
 MAX_ELEMENTS = 512
 
+#: The element form's program is cut every this many element operations (``None``: never): at the
+#: end of the equation that passes the count, every (B,) element still to be read goes through one
+#: ``lax.optimization_barrier``, so XLA's fusion passes see pieces of about this size rather than
+#: one graph of the whole step (their time grows faster than the graph: docs/performance.md,
+#: "Compile: a program cut into pieces"). The values are unchanged: a barrier is the identity.
+FENCE_EVERY: int | None = None
+
 _ELEMENTWISE = frozenset("""
 add sub mul div rem pow max min neg sign floor ceil round is_finite exp exp2 log log1p expm1 tanh
 logistic sin cos tan asin acos atan atan2 sinh cosh asinh acosh atanh sqrt rsqrt cbrt abs integer_pow
@@ -126,10 +133,15 @@ class _Interp:
     ``keep_remat``: a ``jax.checkpoint`` region stays one (for a derivative taken through the result);
     otherwise it is inlined."""
 
-    def __init__(self, B: int, pack: bool = True, keep_remat: bool = False):
+    def __init__(self, B: int, pack: bool = True, keep_remat: bool = False, fence_every: int | None = -1):
         self.B = B
         self.pack, self.keep_remat = bool(pack), bool(keep_remat)
         self.fallbacks: dict[str, int] = {}
+        self.fence_every = FENCE_EVERY if fence_every == -1 else fence_every
+        self.n_ops = 0  # element operations emitted
+        self.n_fences = 0
+        self._mark = 0  # n_ops at the last cut
+        self._levels: list = []  # the jaxprs being run, outermost first: (env, last use of each var, eqn index)
 
     # ------------------------------------------------------------------ conversions
     def elem_b(self, e, dtype):
@@ -216,8 +228,8 @@ class _Interp:
                      for e in elems]
             if name == "select_n":  # the cases must have one shape
                 elems = elems[:1] + [jnp.full((self.B,), e, dtype) if _is_const(e) else e for e in elems[1:]]
-        out = prim.bind(*elems, **params)
-        return out
+        self.n_ops += 1
+        return prim.bind(*elems, **params)
 
     def const_eval(self, prim, params, vals):
         fast = _NUMPY.get(prim.name)
@@ -250,14 +262,68 @@ class _Interp:
             env[var] = val
         for var, val in zip(jaxpr.invars, args):
             env[var] = val
-        for eqn in jaxpr.eqns:
-            ins = [read(v) for v in eqn.invars]
-            with _source_of(eqn):  # the equation's named scopes and traceback, as eval_jaxpr keeps them
-                outs = self.apply(eqn, ins)
-            for var, val in zip(eqn.outvars, outs):
-                if not isinstance(var, jcore.DropVar):
-                    env[var] = val
+        level = None
+        if self.fence_every:
+            last = {}
+            for i, eqn in enumerate(jaxpr.eqns):
+                for v in eqn.invars:
+                    if not isinstance(v, jcore.Literal):
+                        last[v] = i
+            for v in jaxpr.outvars:
+                if not isinstance(v, jcore.Literal):
+                    last[v] = len(jaxpr.eqns)
+            level = [env, last, -1]
+            self._levels.append(level)
+        try:
+            for i, eqn in enumerate(jaxpr.eqns):
+                ins = [read(v) for v in eqn.invars]
+                if level is not None:
+                    level[2] = i
+                with _source_of(eqn):  # the equation's named scopes and traceback, as eval_jaxpr keeps them
+                    outs = self.apply(eqn, ins)
+                for var, val in zip(eqn.outvars, outs):
+                    if not isinstance(var, jcore.DropVar):
+                        env[var] = val
+                if level is not None and self.n_ops - self._mark >= self.fence_every:
+                    self.fence()
+        finally:
+            if level is not None:
+                self._levels.pop()
         return [read(v) for v in jaxpr.outvars]
+
+    def fence(self):
+        """One ``lax.optimization_barrier`` over every (B,) element that a jaxpr being run (this
+        one and those that called it, up to the enclosing loop or branch) still reads."""
+        self._mark = self.n_ops
+        found: dict[int, object] = {}
+        for env, last, i in self._levels:
+            for var, val in env.items():
+                if last.get(var, -1) > i and isinstance(val, Exploded):
+                    for e in val.e.reshape(-1):
+                        if not _is_const(e) and e.shape == (self.B,):
+                            found.setdefault(id(e), e)
+        if len(found) < 2:
+            return
+        new = dict(zip(found, lax.optimization_barrier(list(found.values()))))
+        self.n_fences += 1
+        for env, last, i in self._levels:
+            for var, val in list(env.items()):
+                if last.get(var, -1) > i and isinstance(val, Exploded):
+                    flat = val.e.reshape(-1)
+                    e = np.empty(flat.shape, object)
+                    for n, x in enumerate(flat):
+                        e[n] = x if _is_const(x) else new.get(id(x), x)
+                    env[var] = Exploded(e.reshape(val.e.shape))
+
+    @contextlib.contextmanager
+    def _new_trace(self):
+        """A region traced apart (a loop's body, a kept branch, a checkpoint): the values of the
+        jaxprs around it are not its values, so a cut inside it covers its own only."""
+        saved, self._levels = self._levels, []
+        try:
+            yield
+        finally:
+            self._levels = saved
 
     def apply(self, eqn, ins):
         prim, params = eqn.primitive, eqn.params
@@ -521,7 +587,8 @@ class _Interp:
         sub, holder = eqn.params["jaxpr"], {}
 
         def region(*new):
-            flat, back = self._materialized(self.run(sub, [], rebuild(new)), avals_out)
+            with self._new_trace():
+                flat, back = self._materialized(self.run(sub, [], rebuild(new)), avals_out)
             holder["back"] = back
             return flat
 
@@ -536,8 +603,9 @@ class _Interp:
 
         def branch(br):
             def fn(new):
-                flat, back = self._materialized(
-                    self.run(br.jaxpr, [Dense(_np_or(c)) for c in br.consts], rebuild(list(new))), avals_out)
+                with self._new_trace():
+                    flat, back = self._materialized(
+                        self.run(br.jaxpr, [Dense(_np_or(c)) for c in br.consts], rebuild(list(new))), avals_out)
                 holder["back"] = back
                 return flat
             return fn
@@ -641,7 +709,8 @@ class _Interp:
             for x, kind, a in zip(x_flat, xs_kinds, xs_avals):
                 slot_aval = jax.core.ShapedArray(a.shape[1:], a.dtype)
                 xs_vals.append(Dense(x) if kind == "D" else self.settle(Batched(x), slot_aval))
-            outs = self.run(body.jaxpr, body_consts, body_consts_vals() + unflatten_carry(c_flat) + xs_vals)
+            with self._new_trace():
+                outs = self.run(body.jaxpr, body_consts, body_consts_vals() + unflatten_carry(c_flat) + xs_vals)
             c_out, ys = outs[:ncar], outs[ncar:]
             y_flat = []
             y_kinds.clear()
