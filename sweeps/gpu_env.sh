@@ -1,6 +1,7 @@
 # Sourced by sweeps/gpu.sh and sweeps/gpu_tune.sh from the repository root: the device's Python
 # gets the carried wheels (.whl/: mujoco, mujoco-core, mujoco-studio, mujoco-mjx at the release
-# pyproject.toml pins, and trimesh; fetch them here with ../shared/tools/device-wheels.sh) in
+# pyproject.toml pins, and trimesh; fetch them here with ../shared/tools/device-wheels.sh; and cmaes,
+# for [tune] method = "cmaes": pip download cmaes==0.13.1 --no-deps -d .whl) in
 # /tmp/site, and the checkout itself on PYTHONPATH (the device image has jax but not this package).
 pin=$(sed -n 's/^ *"mujoco-mjx==\([0-9.]*\)".*/\1/p' pyproject.toml)
 for pkg in mujoco mujoco_core mujoco_studio mujoco_mjx; do

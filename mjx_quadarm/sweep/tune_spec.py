@@ -41,6 +41,10 @@ class TuneSpec:
     ``batching``: how the windows are batched: "vmap", "soa" (the element form, ``core.soa``: its
     reverse mode by ``core.adjoint``) or "auto" (``tune.windows.resolve_batching``: ``jax.vmap`` until
     the element form's gradient is measured faster compile included; docs/performance.md).
+    ``method``: "adam" (the gradient, as above), "cmaes" or "random" (``tune.search``: no gradient;
+    ``steps`` generations of ``population`` candidates, 0 for CMA-ES's default ``4 + 3 ln n``, each
+    flown from the start over the whole span; ``sigma``: the search's initial standard deviation in
+    the unconstrained reals).
     """
 
     mode: SwingMode
@@ -60,6 +64,9 @@ class TuneSpec:
     reanchor_every: int = 5  # optimizer steps between forward reference rollouts (reverse mode)
     front: tuple[float, ...] = ()  # swing weights of a Pareto front (the other weights as ``weights``)
     batching: str = "auto"  # auto, vmap or soa (``sweep.program.BATCHINGS``)
+    method: str = "adam"  # adam, cmaes or random (``tune.search.METHODS``)
+    population: int = 0  # candidates a generation (cmaes, random); 0: CMA-ES's default for the reals
+    sigma: float = 0.5  # the search's initial standard deviation in the unconstrained reals
 
     @property
     def weightings(self) -> tuple[tuple[float, float, float, float], ...]:
@@ -79,16 +86,36 @@ class TuneSpec:
                 "base_seed": self.base_seed, "init_k_coup": self.init_k_coup, "weights": list(self.weights),
                 "train": [{"scenario": t.scenario.value, "points": [list(p) for p in t.points]} for t in self.train],
                 "gradient": self.gradient, "reanchor_every": self.reanchor_every, "front": list(self.front),
-                **({"batching": self.batching} if self.batching != "auto" else {})}
+                **({"batching": self.batching} if self.batching != "auto" else {}),
+                **({"method": self.method, "population": self.population, "sigma": self.sigma}
+                   if self.method != "adam" else {})}
 
 
 TUNE_DEFAULTS = {"mode": "coop", "plant": "model", "steps": 40, "learning_rate": 0.05, "clip_norm": 1.0,
                  "start_s": 3.0, "horizon_s": 13.0, "window_s": 2.0, "seeds": 2, "init_k_coup": 0.9,
-                 "gradient": "reverse", "reanchor_every": 5, "front": [], "batching": "auto"}
+                 "gradient": "reverse", "reanchor_every": 5, "front": [], "batching": "auto",
+                 "method": "adam", "population": 0, "sigma": 0.5}
 
 
 GRADIENTS = ("reverse", "forward")
 BATCHINGS = ("auto", "vmap", "soa")  # ``[tune] batching`` and ``[codesign] batching``
+METHODS = ("adam", "cmaes", "random")  # ``[tune] method`` and ``[codesign] method`` (``tune.search``)
+
+
+def search_of(g: dict, section: str) -> tuple[str, int, float]:
+    """``(method, population, sigma)`` of a ``[tune]`` or ``[codesign]`` table, or a one-line error
+    naming the field: a known method, a population of 0 (the default) or at least 4, a positive
+    finite sigma."""
+    method = g.get("method", "adam")
+    if method not in METHODS:
+        raise SpecError(f"{section}.method: must be one of {', '.join(METHODS)}; got {method!r}")
+    population = F.integer(g.get("population", 0), f"{section}.population", 0)
+    if 0 < population < 4:  # CMA-ES's recombination needs two parents: mu = population // 2
+        raise SpecError(f"{section}.population: must be at least 4 (or 0 for the default), got {population}")
+    sigma = F.number(g.get("sigma", 0.5), f"{section}.sigma")
+    if not (sigma > 0 and sigma < float("inf")):
+        raise SpecError(f"{section}.sigma: must be positive and finite, got {sigma}")
+    return method, population, sigma
 
 
 def batching_of(g: dict, section: str) -> str:
@@ -171,4 +198,4 @@ def parse(t, sweep_base_seed: int) -> TuneSpec:
     front = tuple(F.nonneg(x, "tune.front") for x in g["front"])
     return TuneSpec(mode, plant, steps, lr, clip, start, horizon, window, F.seeds(g["seeds"], "tune.seeds"),
                     F.base_seed(t.get("base_seed", (sweep_base_seed + 1) % (F.MAX_SEED + 1)), "tune.base_seed"), k0,
-                    weights, tuple(sets), g["gradient"], every, front, batching_of(g, "tune"))
+                    weights, tuple(sets), g["gradient"], every, front, batching_of(g, "tune"), *search_of(g, "tune"))

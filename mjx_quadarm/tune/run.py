@@ -65,6 +65,7 @@ from mjx_quadarm.tune import front as F
 from mjx_quadarm.tune.descent import optimize
 from mjx_quadarm.tune.objective import from_gains, project, violations
 from mjx_quadarm.tune.resume import Checkpoint
+from mjx_quadarm.tune.search import SEARCHES, default_population, search
 from mjx_quadarm.tune.windows import Fleet, Windows, compiler_options, make_fleet, n_reals, resolve_batching
 
 matplotlib.use("Agg")
@@ -232,6 +233,24 @@ def compile_objective(obj: Objective, gradient: str, precision: str = MATMUL_PRE
     return anchor, estimate, time.perf_counter() - t0
 
 
+def compile_population(obj: Objective, population: int, precision: str = MATMUL_PRECISION):
+    """``(evaluate(raws, weights), compile seconds)``: ``population + 1`` candidates (the search's
+    centre first, ``tune.search``) on every training vehicle as one forward program, compiled once."""
+    w = obj.windows
+    t0 = time.perf_counter()
+    raws = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((population + 1, *np.shape(x)), x.dtype), obj.raw0)
+    weights = jax.ShapeDtypeStruct((4,), jnp.float32)
+    with jax.default_matmul_precision(precision):
+        fn = jax.jit(w.population).lower(raws, weights, obj.fleet).compile(
+            compiler_options=compiler_options(jax.default_backend(), "anchors", w.batching))
+    return (lambda r, wts: fn(r, wts, obj.fleet)), time.perf_counter() - t0
+
+
+def population_of(ts: TuneSpec, raw0) -> int:
+    """Candidates a generation of a search: ``[tune] population``, or CMA-ES's default for the reals."""
+    return ts.population or default_population(n_reals(raw0))
+
+
 def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validation | None = None) -> TuneResult:
     """Tune the mcg gains of ``job.tune`` into ``out/tuning`` (or load an identical earlier tuning).
     ``validate`` (``validation_of(spec)``) chooses between a front's weightings; a front needs one."""
@@ -247,9 +266,13 @@ def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validat
     weightings = ts.weightings
     done = {i: _load_weighting(tdir, i, h) for i in range(len(weightings))} if len(weightings) > 1 else {}
     done = {i: d for i, d in done.items() if d is not None}
-    t_compile = 0.0
+    t_compile, searching = 0.0, ts.method in SEARCHES
+    population = population_of(ts, obj.raw0) if searching else 0
     if len(done) < len(weightings):
-        anchor_fn, estimate_fn, t_compile = compile_objective(obj, ts.gradient)
+        if searching:
+            population_fn, t_compile = compile_population(obj, population)
+        else:
+            anchor_fn, estimate_fn, t_compile = compile_objective(obj, ts.gradient)
     every = 1 if ts.gradient == "forward" else ts.reanchor_every
     bar = tqdm(total=len(weightings) * (ts.steps + 1), desc=f"tune {job.name}", unit="step", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
@@ -265,17 +288,26 @@ def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validat
 
             def log(rec, i=i):
                 bar.update(1)
-                bar.set_postfix_str(f"w{i} loss {rec['loss']:.4g}, |g| {rec['grad_norm']:.3g}")
-                if not progress:
+                bar.set_postfix_str(f"w{i} loss {rec['loss']:.4g}, |g| {rec['grad_norm']:.3g}" if not searching
+                                    else f"w{i} loss {rec['loss']:.4g}, best {rec['best_loss']:.4g}")
+                if not progress and searching:
+                    print(f"tune w{i} generation {rec['step']}: centre loss {rec['loss']:.6g}, "
+                          f"best {rec['best_loss']:.6g}, {rec['wall_s']:.2f} s", file=sys.stderr, flush=True)
+                elif not progress:
                     print(f"tune w{i} step {rec['step']}: loss {rec['loss']:.6g}, grad norm {rec['grad_norm']:.3g}, "
                           f"{rec['wall_s']:.2f} s" + ("" if rec["finite"] else " (not finite: skipped)")
                           + (f", {rec['n_bad']} windows left out" if rec["n_bad"] else ""), file=sys.stderr,
                           flush=True)
 
-            opt = optax.chain(optax.clip_by_global_norm(ts.clip_norm), optax.adam(ts.learning_rate))
             ck = Checkpoint(tdir / RESUME_DIR / f"w{i}.pkl", f"{h}:{i}")  # a stopped call goes on from here
-            _, best, hist = optimize(lambda raw, a, w=w: estimate_fn(raw, w, obj.fleet, a),
-                                     lambda raw: anchor_fn(raw, obj.fleet), obj.raw0, opt, ts.steps, every, log, ck)
+            if searching:
+                _, best, hist = search(lambda raws, w=w: population_fn(raws, w), obj.raw0, ts.method, population,
+                                       ts.sigma, ts.steps, ts.base_seed, log, ck)
+            else:
+                opt = optax.chain(optax.clip_by_global_norm(ts.clip_norm), optax.adam(ts.learning_rate))
+                _, best, hist = optimize(lambda raw, a, w=w: estimate_fn(raw, w, obj.fleet, a),
+                                         lambda raw: anchor_fn(raw, obj.fleet), obj.raw0, opt, ts.steps, every, log,
+                                         ck)
             hist = pd.DataFrame(hist).assign(weighting=i, swing_weight=wts[1], tune_hash=h)
             gains = _numpy(obj.windows.gains(best))
             if len(weightings) > 1:
@@ -297,7 +329,8 @@ def tune(job: TuneJob, out: str | Path, progress: bool = True, validate: Validat
         validation = validate.evaluate(cands, pairs, ts.base_seed)
         chosen, comps = F.select(validation, names)
     info = _info(job, h, hist, chosen, comps, t_compile, len(obj.fleet.scenario), n_reals(obj.raw0),
-                 violations(front[chosen], _reference_vehicle())) | {"batching": obj.windows.batching}
+                 violations(front[chosen], _reference_vehicle())) | {"batching": obj.windows.batching,
+                                                                        "method": ts.method, "population": population}
     _write(tdir, job, hist, initial, front, chosen, validation, info)
     shutil.rmtree(tdir / RESUME_DIR, ignore_errors=True)  # the tuning is complete (tune.json written)
     return TuneResult(front[chosen], initial, hist, info, False, front, validation)
@@ -310,8 +343,10 @@ def _info(job: TuneJob, h, hist, chosen, comps, t_compile, n_vehicles, n_params,
     fresh = hist[hist["fresh"] & hist["finite"]]
     best = {}
     for i, g in fresh.groupby("weighting"):
-        j = g["loss"].idxmin()
-        best[int(i)] = {"best_step": int(hist.loc[j, "step"]), "loss_best": float(hist.loc[j, "loss"]),
+        # a search's best may be a candidate, not a centre: its running best (``tune.search``)
+        col = "best_loss" if "best_loss" in g else "loss"
+        j = g[col].idxmin()
+        best[int(i)] = {"best_step": int(hist.loc[j, "step"]), "loss_best": float(hist.loc[j, col]),
                         "loss_start": float(g["loss"].iloc[0])}
     window_steps = int(round(ts.window_s * 1000))
     n_windows = ts.n_windows if ts.gradient == "reverse" else 1

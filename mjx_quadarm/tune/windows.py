@@ -167,7 +167,7 @@ class Windows:
         scenario = scenario if self.scenario is None else self.scenario
         return Row(self.law, self.mode, False, scenario, sp, {"mcg": gains}, jnp.int32(self.n_total))
 
-    def _steps(self, gains, pp, model, scenario, sp, carry, k0, n, with_terms: bool):
+    def _steps(self, gains, pp, model, scenario, sp, carry, k0, n, with_terms: bool, checkpoint: bool = True):
         """``n`` loop steps from ``carry`` at step ``k0``: the carry and (optionally) each step's loss terms, (n, 4)."""
         row, extras = self._row(gains, scenario, sp), default_extras(carry.plant.omega_rotor.dtype)
 
@@ -175,7 +175,7 @@ class Windows:
             c, view = self.loop.step(pp, model, row, extras, c, k)
             return c, (loss_terms(view.q, view.u, view.ref.p, model) if with_terms else None)
 
-        body = jax.checkpoint(step) if with_terms else step
+        body = jax.checkpoint(step) if with_terms and checkpoint else step
         return jax.lax.scan(body, carry, k0 + jnp.arange(n))
 
     # ------------------------------------------------------------------ the reference rollout
@@ -274,6 +274,33 @@ class Windows:
         first = jax.tree_util.tree_map(lambda x: x[:, 0], anchors)
         losses, terms, grads = self.vmap(one)(*fleet, first)
         return guarded_mean(losses, terms, grads)
+
+    # ------------------------------------------------------------------ no gradient: a population
+    def rollout_loss(self, raw: TunableParams, weights, pp, model, scenario, sp):
+        """``(loss, term means)`` of one vehicle flown from the start with the gains of ``raw``: the
+        take-off (``start_steps``, no loss) and then every window's steps as one rollout (the span
+        loss of gains that were never anchored; what a gradient-free method ranks)."""
+        gains = self.gains(raw)
+        carry = self.loop.init(pp, self._row(gains, scenario, sp), default_extras(pp.vehicle.mp.dtype))
+        carry, _ = self._steps(gains, pp, model, scenario, sp, carry, 0, self.start_steps, False)
+        _, terms = self._steps(gains, pp, model, scenario, sp, carry, self.start_steps,
+                               self.n_total - self.start_steps, True, checkpoint=False)
+        means = jnp.mean(terms, axis=0)
+        return jnp.dot(weights.astype(means.dtype), means), means
+
+    def population(self, raws: TunableParams, weights, fleet: Fleet):
+        """Every candidate of ``raws`` (leading axis: candidates) on every vehicle of ``fleet``, all as
+        lanes of one forward program: ``(loss (P,), term means (P, 4), vehicles not finite (P,))``.
+        A candidate's loss is its vehicles' mean, or +inf where one of them is not finite."""
+        n_p, n_v = jax.tree_util.tree_leaves(raws)[0].shape[0], fleet.scenario.shape[0]
+        lanes_raw = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_v, axis=0), raws)
+        lanes_fleet = jax.tree_util.tree_map(lambda x: jnp.tile(x, (n_p,) + (1,) * (x.ndim - 1)), tuple(fleet))
+        losses, terms = self.vmap(self.rollout_loss, in_axes=(0, None, 0, 0, 0, 0))(lanes_raw, weights, *lanes_fleet)
+        losses, terms = losses.reshape(n_p, n_v), terms.reshape(n_p, n_v, -1)
+        ok = jnp.isfinite(losses) & jnp.all(jnp.isfinite(terms), axis=2)
+        n_bad = jnp.sum(~ok, axis=1).astype(jnp.int32)
+        loss = jnp.where(n_bad == 0, jnp.mean(jnp.where(ok, losses, 0.0), axis=1), jnp.inf)
+        return loss, jnp.mean(jnp.where(ok[..., None], terms, 0.0), axis=1), n_bad
 
 
 def n_reals(raw: TunableParams) -> int:

@@ -1,0 +1,134 @@
+"""The tuner without a gradient: CMA-ES or random search over the same reals, loss and vehicles.
+
+``search(evaluate, raw0, method, population, sigma, generations, seed)`` ranks candidates by the
+loss of whole rollouts (``windows.Windows.population``: every candidate on every training vehicle,
+flown from the start, as lanes of one forward program), so it needs no windows, anchors or
+backward pass. The reals are the tuner's unconstrained ones (``objective.TunableParams``, flattened):
+every candidate satisfies Assumption 2 by construction, as every Adam iterate does.
+
+- ``cmaes``: the ``cmaes`` library's ``CMA`` (Hansen's CMA-ES, ask/tell, pure NumPy), started at
+  ``raw0`` with step size ``sigma`` and ``population`` candidates a generation;
+- ``random``: ``population`` draws a generation from the normal distribution of mean ``raw0`` and
+  standard deviation ``sigma`` in every real, independent of what came before (the baseline that
+  uses no information).
+
+Each generation evaluates one more lane than its population: the search's current centre (CMA's
+mean; for random search the start), whose loss is the generation's ``loss`` (the counterpart of an
+Adam iterate's); generation 0's centre is the start, so the history begins with the start's loss.
+The gains returned are those of the lowest finite loss seen (a candidate or a centre).
+
+Resume: with a ``checkpoint`` (``tune.resume.Checkpoint``) the search's state (CMA's attributes) is
+saved after every generation; every generation draws from ``seed`` and its number alone (CMA's
+generator is reseeded, since the library does not pickle it), so a stopped run goes on to what an
+uninterrupted one gives, bit for bit.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from mjx_quadarm.core import interrupt
+from mjx_quadarm.loop.loss import LossWeights
+
+#: ``[tune] method``: "adam" (``tune.descent``: the gradient through the simulator) or one of these.
+SEARCHES = ("cmaes", "random")
+METHODS = ("adam", *SEARCHES)
+
+
+def default_population(n: int) -> int:
+    """CMA-ES's usual population for ``n`` reals: ``4 + floor(3 ln n)`` (Hansen's default)."""
+    return 4 + int(np.floor(3 * np.log(max(n, 1))))
+
+
+def _centre_and_candidates(opt, method: str, x0, population: int, sigma: float, seed: int, g: int):
+    if method == "cmaes":
+        opt.reseed_rng(int(np.random.SeedSequence([int(seed), int(g)]).generate_state(1)[0]))
+        return np.asarray(opt.mean, np.float64), np.stack([opt.ask() for _ in range(population)])
+    rng = np.random.default_rng([int(seed), int(g)])
+    return np.asarray(x0, np.float64), x0 + sigma * rng.standard_normal((population, x0.size))
+
+
+def _cma_bytes(opt) -> bytes:
+    """CMA's attributes as they are (its own pickling stores the covariance's upper triangle and
+    rebuilds it, which changes its last bits; its generator is reseeded every generation)."""
+    return pickle.dumps({k: v for k, v in opt.__dict__.items() if k != "_rng"}, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _cma_from(data: bytes):
+    from cmaes import CMA
+
+    opt = CMA.__new__(CMA)
+    opt.__dict__.update(pickle.loads(data))
+    opt._rng = np.random.RandomState(0)  # reseeded before it draws (``_centre_and_candidates``)
+    return opt
+
+
+def search(evaluate: Callable, raw0, method: str, population: int, sigma: float, generations: int, seed: int = 0,
+           log: Callable | None = None, checkpoint=None):
+    """``(centre, best, history)`` after ``generations`` generations (module docstring).
+
+    ``evaluate(raws)`` takes reals with a leading axis of ``population + 1`` (the centre first)
+    and returns ``(loss (P+1,), term means (P+1, 4), vehicles not finite (P+1,))``. One history record
+    a generation: step, the centre's loss and terms, the best loss so far, the population's best, the
+    candidates evaluated so far (``candidates``; times the vehicles: rollouts), CMA's sigma, wall time."""
+    if method not in SEARCHES:
+        raise ValueError(f"method: {method!r} is not one of {', '.join(SEARCHES)}")
+    x0, unravel = ravel_pytree(raw0)
+    dtype = x0.dtype
+    x0 = np.asarray(x0, np.float64)
+
+    def as_raws(xs):
+        return jax.vmap(unravel)(np.asarray(xs, dtype))
+
+    opt, best, best_loss, history, start = None, x0, np.inf, [], 0
+    if method == "cmaes":
+        from cmaes import CMA
+
+        opt = CMA(mean=x0.copy(), sigma=float(sigma), population_size=int(population), seed=int(seed))
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None:
+        opt = _cma_from(np.asarray(saved["opt"]).tobytes()) if method == "cmaes" else None
+        best, best_loss = np.asarray(saved["best"], np.float64), float(saved["best_loss"])
+        start, history = int(saved["next"]), [dict(rec) for rec in saved["history"]]
+    n_cand = int(history[-1]["candidates"]) if history else 0
+    for g in range(start, generations + 1):
+        interrupt.check()  # a Ctrl-C stops between generations
+        t0 = time.perf_counter()
+        centre, xs = _centre_and_candidates(opt, method, x0, population, sigma, seed, g)
+        loss, terms, n_bad = jax.device_get(evaluate(as_raws(np.concatenate([centre[None], xs]))))
+        loss, terms, n_bad = np.asarray(loss, np.float64), np.asarray(terms, np.float64), np.asarray(n_bad)
+        finite = np.isfinite(loss)
+        everything = np.concatenate([centre[None], xs])
+        if finite.any():
+            j = int(np.argmin(np.where(finite, loss, np.inf)))
+            if loss[j] < best_loss:
+                best, best_loss = everything[j].copy(), float(loss[j])
+        if opt is not None and g < generations:  # the last generation only evaluates (the final centre)
+            worst = float(np.max(loss[finite])) if finite.any() else 0.0
+            ranked = np.where(finite[1:], loss[1:], worst + 1.0 + np.abs(worst))  # not finite: ranked last
+            opt.tell([(x, float(v)) for x, v in zip(xs, ranked)])
+        n_cand += int(loss.size)
+        rec = {"step": g, "loss": float(loss[0]), "grad_norm": float("nan"), "finite": bool(finite[0]),
+               "fresh": True, "n_bad": int(n_bad[0]), "best_loss": best_loss,
+               "population_best": float(np.min(np.where(finite[1:], loss[1:], np.inf))),
+               "n_candidates_bad": int(np.sum(~finite[1:])), "candidates": n_cand,
+               "sigma": float(opt.__dict__.get("_sigma", sigma)) if opt is not None else float(sigma)}
+        rec.update({f"term_{k}": float(v) for k, v in zip(LossWeights._fields, terms[0])})
+        rec["anchor_s"] = 0.0
+        rec["wall_s"] = time.perf_counter() - t0
+        history.append(rec)
+        if checkpoint is not None:
+            state = {"next": g + 1, "best": best, "best_loss": best_loss, "history": history}
+            if opt is not None:
+                state["opt"] = np.frombuffer(_cma_bytes(opt), np.uint8)
+            checkpoint.save(state)
+        if log is not None:
+            log(rec)
+    centre = np.asarray(opt.mean, np.float64) if opt is not None else x0
+    return unravel(np.asarray(centre, dtype)), unravel(np.asarray(best, dtype)), history
