@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 import re
 import subprocess
@@ -25,7 +24,6 @@ import time
 from pathlib import Path
 
 import matplotlib
-import numpy as np
 import pandas as pd
 
 matplotlib.use("Agg")
@@ -34,12 +32,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 COLOURS = {"adam": "tab:blue", "cmaes": "tab:orange", "random": "tab:grey"}
 METRICS = (("rms_error_m", "rms error [m]", ".4f"), ("max_swing_deg", "max swing [deg]", ".2f"))
-
-
-def t975(n: int) -> float:
-    from mjx_quadarm.analysis.tables import t975 as t
-
-    return t(n)
 
 
 def spec_for(text: str, method: str, steps: int) -> str:
@@ -100,14 +92,6 @@ def heldout(out: Path, methods) -> pd.DataFrame:
     return pd.concat(frames, axis=1).reset_index()
 
 
-def ci(x) -> str:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if len(x) < 2:
-        return "—"
-    return f"{x.mean():+.3g} ± {t975(len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)):.2g}"
-
-
 def machine() -> str:
     import jax
 
@@ -124,6 +108,8 @@ def machine() -> str:
 
 
 def report(out: Path, methods, walls: dict) -> Path:
+    from mjx_quadarm.analysis.tables import mean_ci_text
+
     curves = {m: curve(out, m) for m in methods}
     where = machine()
     for col, label, name in (("rollouts", "vehicle rollouts of the span (cumulative)", "loss_vs_rollouts.png"),
@@ -165,16 +151,12 @@ def report(out: Path, methods, walls: dict) -> Path:
     pairs = [(m, "table4") for m in methods] + [(a, b) for i, a in enumerate(methods) for b in methods[i + 1:]]
     for a, b in pairs:
         ok = (held[f"status_{a}"] != "diverged") & (held[f"status_{b}"] != "diverged")
-        cells = [ci(held.loc[ok, f"{k}_{a}"] - held.loc[ok, f"{k}_{b}"]) for k, _, _ in METRICS]
+        cells = [mean_ci_text(held.loc[ok, f"{k}_{a}"] - held.loc[ok, f"{k}_{b}"], "+.3g") for k, _, _ in METRICS]
         lines.append(f"| {a} - {b} | {int(ok.sum())} | " + " | ".join(cells) + " |")
     lines += ["", "| gains | " + " | ".join(label for _, label, _ in METRICS) + " | diverged | left domain |",
               "| --- | " + " | ".join("---" for _ in METRICS) + " | --- | --- |"]
     for m in ["table4", *methods]:
-        cells = []
-        for k, _, fmt in METRICS:
-            x = held[f"{k}_{m}"].to_numpy(float)
-            x = x[np.isfinite(x)]
-            cells.append(f"{x.mean():{fmt}} ± {t975(len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)):{fmt}}")
+        cells = [mean_ci_text(held[f"{k}_{m}"], fmt, fmt) for k, _, fmt in METRICS]
         st = held[f"status_{m}"]
         lines.append(f"| {m} | " + " | ".join(cells) + f" | {int((st == 'diverged').sum())} | "
                      f"{int((st == 'left_domain').sum())} |")
