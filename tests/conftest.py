@@ -10,6 +10,17 @@ import pytest
 
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):  # before any backend start
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1".strip()
+#: The suite's CPU code generation (each unless ``XLA_FLAGS`` names it; the child processes of
+#: tests/test_multihost.py get them too): LLVM at -O0 and XLA's CPU fusion emitters off. Measured on
+#: 2 AMD EPYC cores (the tuner's reverse-mode program, model plant, 2 vehicles x 3 windows of 50
+#: steps): compile 163 -> 78 s, a run 0.23 -> 0.35 s, its loss 6e-7 apart; the suite is mostly
+#: compiling. Results stay within every stored tolerance: the numbers tests pass under these flags.
+#: A run of quadarm keeps XLA's defaults, and so does .ci/run's numbers phase under
+#: --xla_cpu_max_isa=SSE4_2 (``QUADARM_TEST_XLA_DEFAULTS=1``), so the default code generation is tested too.
+TEST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+for _flag in TEST_COMPILE_FLAGS if os.environ.get("QUADARM_TEST_XLA_DEFAULTS") != "1" else ():
+    if _flag.split("=")[0].lstrip("-") not in os.environ["XLA_FLAGS"]:
+        os.environ["XLA_FLAGS"] = f"{os.environ['XLA_FLAGS']} {_flag}"
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering (tests/test_render.py), as quadarm sets it
 import mjx_quadarm  # noqa: E402
 

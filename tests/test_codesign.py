@@ -25,7 +25,7 @@ def _text(**changes) -> str:
 
 
 def test_the_shipped_specs_parse_and_their_held_out_sweeps_too():
-    for path in (SPEC,):
+    for path in (SPEC, "sweeps/codesign_cmaes.toml"):
         study = S.load_study(path)
         cs = study.codesign
         assert cs.n_windows * cs.window_s == pytest.approx(cs.horizon_s - cs.start_s)
@@ -105,6 +105,31 @@ def test_each_start_s_design_descends_the_ratio_and_each_mode_its_own_loss():
     assert not np.any(m.coop.kp_pos) and np.all(m.arm.kp_hold == 1) and float(m.uav.k_coup) == 1
     frozen = C.free_mask(_theta(0.0), S.PARAMETERS, design_free=False)
     assert not any(np.any(x) for x in frozen.design) and np.all(frozen.uav.kp_pos == 1)
+
+
+@pytest.mark.parametrize("edit, field", [('method = "lbfgs"', "codesign.method"), ("population = 2", "codesign.population"),
+                                         ("sigma = 0", "codesign.sigma")])
+def test_a_bad_search_is_one_line_naming_the_field(tmp_path, capsys, edit, field):
+    from mjx_quadarm import cli
+
+    p = tmp_path / "c.toml"
+    p.write_text(_text(**{"[codesign]\n": f"[codesign]\n{edit}\n"}))
+    assert cli.main(["codesign", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "\n" not in err and "Traceback" not in err
+
+
+def test_the_default_method_leaves_the_study_hash_as_it_was():
+    from mjx_quadarm.tune import codesign_run as R
+
+    def h(text):
+        st = S.load_study(SPEC, text)
+        return R.study_hash(st, R._perturbation(st))
+
+    plain = _text()
+    assert "method" not in S.load_study(SPEC, plain).codesign.normalized()
+    assert h(plain) == h(_text(**{"[codesign]\n": '[codesign]\nmethod = "adam"\n'}))
+    assert h(plain) != h(_text(**{"[codesign]\n": '[codesign]\nmethod = "cmaes"\n'}))
 
 
 def test_box_inverts_inside_its_bounds():
@@ -244,3 +269,21 @@ def test_a_small_study_trains_checks_its_gradient_holds_out_and_reports(x64, tmp
     assert R.run_study(study, out, progress=False, dtype=jnp.float64) == info  # a finished study is reused
     with pytest.raises(SpecError, match="^out: .* another co-design study"):
         R.run_study(S.load_study(SPEC, _small().replace("steps = 3", "steps = 2")), out, progress=False)
+    # the same study searched by CMA-ES (tune.codesign_search): the same outputs, no gradient check
+    cma = S.load_study(SPEC, _small().replace("[codesign]\n", '[codesign]\nmethod = "cmaes"\npopulation = 4\n', 1))
+    out2 = tmp_path / "cma"
+    info2 = R.run_study(cma, out2, progress=False)
+    assert info2["method"] == "cmaes" and info2["population"] == 4 and info2["rollouts"] == 4 * 5 * 2
+    hist = pd.read_parquet(out2 / "training.parquet")
+    assert hist["step"].tolist() == [0, 1, 2, 3] and hist["member"].between(0, 4).all()
+    assert (hist["loss"] == hist["objective"]).all()
+    d2 = pd.read_parquet(out2 / "designs.parquet").iloc[0]
+    best = hist[hist["feasible"]].loc[hist[hist["feasible"]]["objective"].idxmin()] if hist["feasible"].any() else \
+        hist.loc[hist["objective"].idxmin()]
+    assert d2["l2"] == pytest.approx(best["l2"], rel=1e-5) and d2["objective"] == best["objective"]
+    assert hist["best_loss"].iloc[-1] == pytest.approx(best["objective"])  # the search's best is the design's row
+    assert not (out2 / "gradcheck.parquet").exists() and not list(out2.glob("*.ckpt"))
+    rows = load_rows(out2 / R.HELDOUT_DIR)
+    assert len(rows) == 2 * 2 and rows["l2"].unique().tolist() == pytest.approx([float(d2["l2"])])
+    report = write_codesign_report(out2).read_text()
+    assert "Searched by CMA-ES" in report and "Gradient check" not in report

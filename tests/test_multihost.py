@@ -19,10 +19,12 @@ import pytest
 
 import mjx_quadarm
 import row_tolerance
+from conftest import TEST_COMPILE_FLAGS
 from test_faults import _FAKE, SPEC, TUNE_SPEC, _next_step, _tuning
 from test_sweep import MC_SPEC  # the Monte-Carlo model on: 4 rows in 2 chunks, one per process
 
-ONE_DEVICE = "--xla_force_host_platform_device_count=1 --xla_cpu_multi_thread_eigen=false"
+ONE_DEVICE = " ".join(("--xla_force_host_platform_device_count=1 --xla_cpu_multi_thread_eigen=false",
+                       *TEST_COMPILE_FLAGS))
 
 
 def _free_port() -> int:

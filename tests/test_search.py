@@ -12,7 +12,7 @@ import pytest
 from mjx_quadarm import cli
 from mjx_quadarm.sweep import spec
 from mjx_quadarm.tune.resume import Checkpoint
-from mjx_quadarm.tune.search import default_population, search
+from mjx_quadarm.tune.search import Scores, default_population, search
 
 TARGET = {"a": np.array([1.0, -2.0, 0.25]), "b": np.array(0.5)}
 
@@ -48,6 +48,25 @@ def test_a_candidate_that_is_not_finite_is_ranked_last_not_fatal():
     _, best, hist = search(bowl_with_a_hole, RAW0, "cmaes", 8, 0.5, 40, seed=1)
     assert np.isfinite(hist[-1]["best_loss"]) and float(best["a"][0]) <= 0.6
     assert sum(h["n_candidates_bad"] for h in hist) > 0
+
+
+def test_feasible_first_ranking_reaches_the_constrained_optimum_and_holds_the_fixed_reals():
+    """Deb's rule (``Scores.infeasible``, the co-design's ranking): minimize the bowl subject to
+    a[0] >= 1.5 (its unconstrained optimum, 1.0, is infeasible), searching every real but ``b``
+    (``free``); the resumed search with a checkpoint is the uninterrupted one, bit for bit."""
+    def constrained(raws):
+        loss, _, bad = _bowl(raws)
+        loss, a0 = np.asarray(loss, np.float64), np.asarray(raws["a"][:, 0])
+        return Scores(loss, np.asarray(bad), [{"a0": float(x)} for x in a0], a0 < 1.5)
+
+    free = np.array([True, True, True, False])  # ravel order: a (3), then b
+    raw0 = {"a": jnp.array([2.0, 0.0, 0.0]), "b": jnp.array(0.0)}
+    centre, best, hist = search(constrained, raw0, "cmaes", 8, 0.3, 80, seed=5, free=free, record="best")
+    assert float(best["b"]) == 0.0 and float(centre["b"]) == 0.0
+    np.testing.assert_allclose(np.asarray(best["a"]), [1.5, -2.0, 0.25], atol=2e-3)
+    assert float(best["a"][0]) >= 1.5 and all(h["a0"] >= 1.5 for h in hist)  # every generation has a feasible best
+    assert [h["step"] for h in hist] == list(range(81)) and all(0 <= h["member"] <= 8 for h in hist)
+    assert hist[-1]["best_loss"] == pytest.approx(0.25 + 0.75, abs=1e-4)  # (1.5 - 1)^2 + 3 (0 - 0.5)^2
 
 
 class _Stop(Exception):

@@ -91,7 +91,7 @@ def plot_paths(hist: pd.DataFrame, path: Path, title: str):
     axes[1].set_ylabel("peak-swing reduction, coop vs uav [%]\n(training vehicles, model plant)")
     axes[1].axhline(PAPER_ARM_REDUCTION, color="k", ls="--", lw=0.8, label="paper, Table 7")
     for a in axes[:2]:
-        a.set_xlabel("optimizer step (x: infeasible)")
+        a.set_xlabel("optimizer step or generation (its best member; x: infeasible)")
         a.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
     axes[1].legend(fontsize=7)
@@ -167,13 +167,17 @@ def _heldout_text(out: Path, cs: dict) -> str:
     return " and ".join(parts)
 
 
+METHOD_NAMES = {"cmaes": "CMA-ES", "random": "random search"}
+
+
 def write_codesign_report(out: str | Path) -> Path:
     """``out/REPORT.md`` and ``out/figures/codesign_path.png`` from a finished study folder."""
     out = Path(out)
     info = json.loads((out / "codesign.json").read_text())
     designs = pd.read_parquet(out / "designs.parquet")
     hist = pd.read_parquet(out / "training.parquet")
-    check = pd.read_parquet(out / "gradcheck.parquet")
+    method = info.get("method", "adam")
+    check = pd.read_parquet(out / "gradcheck.parquet") if method == "adam" else None
     cells = heldout_cells(out, designs)
     (out / "figures").mkdir(exist_ok=True)
     cs = info["codesign"]
@@ -183,11 +187,16 @@ def write_codesign_report(out: str | Path) -> Path:
     lines = ["# Co-design study: the most a cooperative arm can do", "",
              f"Config hash `{info['study_hash']}`, package {info['package_version']}, commit `{info['git_commit']}`, "
              f"jax {info['jax_version']}, device `{info['device']}`; training {info['seconds_training']:.0f} s "
-             f"({info['seconds_per_step_median']:.2f} s a step, compile {info['compile_s']:.0f} s).", "",
+             f"({info['seconds_per_step_median']:.2f} s a {'step' if method == 'adam' else 'generation'}, compile "
+             f"{info['compile_s']:.0f} s" + (f"; {info['rollouts']:,} rollouts" if "rollouts" in info else "") + ").", "",
              "## What the paper's claims need: the most a cooperative arm can do", "",
-             f"Trained by gradient on the {cs['plant']} plant ({cs['scenario']} at "
+             ("Trained by gradient" if method == "adam" else
+              f"Searched by {METHOD_NAMES.get(method, method)} (no gradient; {info.get('population')} candidates a "
+              f"generation and start, {cs['steps']} generations, each flown over the whole span, feasible first)")
+             + f" on the {cs['plant']} plant ({cs['scenario']} at "
              f"{', '.join(str(tuple(p)) for p in cs['points'])} (m_p kg, l_p m, speed m/s), {info['n_vehicles']} "
-             f"Monte-Carlo vehicles, {cs['start_s']:g}-{cs['horizon_s']:g} s in windows of {cs['window_s']:g} s): "
+             f"Monte-Carlo vehicles, {cs['start_s']:g}-{cs['horizon_s']:g} s"
+             + (f" in windows of {cs['window_s']:g} s" if method == "adam" else "") + "): "
              f"link 2's length (mass by the same-section rule), the joint torque limit, the arm channel's joint-2 "
              f"range and {', '.join(p for p in cs['parameters'] if p not in ('l2', 'tau_arm_max', 'alpha2_max'))}, "
              f"each swing mode (coop, uav) with its own gains. Objective: coop's soft peak swing (the "
@@ -231,6 +240,10 @@ def write_codesign_report(out: str | Path) -> Path:
             "max_swing_deg_coop": ("coop max swing [deg]", ".2f"), "rms_error_m_uav": ("uav rms error [m]", ".3f"),
             "rms_error_m_coop": ("coop rms error [m]", ".3f"), "exits": ("not ok", "d"), "pairs": ("pairs", "")}))
         lines += [""]
+    if check is None:
+        path = out / "REPORT.md"
+        path.write_text("\n".join(lines) + "\n")
+        return path
     lines += [f"### Gradient check at the best design (`{chosen}`; central differences of step {FD_STEP:g} "
               f"on the reals)", "",
               "`fd_windowed`: the objective the gradient differentiates (anchors held); `fd_full`: the full-span "

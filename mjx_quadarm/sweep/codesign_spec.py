@@ -27,7 +27,7 @@ from mjx_quadarm.model import limits
 from mjx_quadarm.model.params import nominal_params
 from mjx_quadarm.plant.registry import default_plants
 from mjx_quadarm.sweep.spec import parse as parse_sweep
-from mjx_quadarm.sweep.tune_spec import batching_of, window_span
+from mjx_quadarm.sweep.tune_spec import batching_of, search_of, window_span
 
 #: What ``[codesign] parameters`` may name: the design reals and the gain groups (``tune.codesign``).
 PARAMETERS = ("l2", "tau_arm_max", "alpha2_max", "k_coup", "arm", "platform")
@@ -65,6 +65,10 @@ class CodesignSpec:
     mode's rms tracking error over the span at most ``rms_error_max_m`` (penalty); thrust / weight
     at least ``thrust_weight_min`` at the heaviest training payload (a bound on l2, held by
     construction). ``heldout``: experiment tables (without controllers) flown on the sweep's plant.
+    ``method``: "adam" (the gradient, as above), "cmaes" or "random" (``tune.codesign_search``: no
+    gradient; from each start ``steps`` generations of ``population`` candidates, 0 for CMA-ES's
+    default ``4 + 3 ln n`` of the start's free reals, each flown over the whole span and ranked
+    feasible first, then by the objective; ``sigma``: the initial standard deviation in the reals).
     """
 
     plant: str
@@ -89,6 +93,9 @@ class CodesignSpec:
     weights: Weights
     heldout: tuple[dict, ...]  # experiment tables without controllers (parsed by the held-out sweep)
     batching: str = "auto"  # how the lanes are batched, as ``[tune] batching`` (auto, vmap or soa)
+    method: str = "adam"  # adam, cmaes or random (``tune.codesign_search``; ``[tune] method``)
+    population: int = 0  # candidates a generation and start (cmaes, random); 0: CMA-ES's default
+    sigma: float = 0.5  # the search's initial standard deviation in the unconstrained reals
 
     @property
     def n_windows(self) -> int:
@@ -106,14 +113,16 @@ class CodesignSpec:
                 "parameters": list(self.parameters), "bounds": [list(b) for b in self.bounds],
                 "starts": [list(s) for s in self.starts], "gains_only": self.gains_only,
                 "init_k_coup": self.init_k_coup, "weights": vars(self.weights),
-                **({"batching": self.batching} if self.batching != "auto" else {})}
+                **({"batching": self.batching} if self.batching != "auto" else {}),
+                **({"method": self.method, "population": self.population, "sigma": self.sigma}
+                   if self.method != "adam" else {})}
 
 
 DEFAULTS = {"plant": "model", "scenario": "figure8", "points": [[0.24, 1.15, 1.5]], "seeds": 2, "start_s": 4.0,
             "horizon_s": 12.0, "window_s": 2.0, "steps": 20, "learning_rate": 0.05, "clip_norm": 1.0,
             "peak_power": 4, "rms_error_max_m": 0.10, "thrust_weight_min": 1.3, "parameters": list(PARAMETERS),
             "starts": [[0.0589, 0.2, 0.4]], "gains_only": False, "init_k_coup": 0.9,
-            "batching": "auto"}
+            "batching": "auto", "method": "adam", "population": 0, "sigma": 0.5}
 
 
 def parse(t, sweep_base_seed: int) -> CodesignSpec:
@@ -201,7 +210,7 @@ def parse(t, sweep_base_seed: int) -> CodesignSpec:
                         F.base_seed(t.get("base_seed", (sweep_base_seed + 2) % (F.MAX_SEED + 1)), "codesign.base_seed"),
                         start, horizon, window, F.integer(g["steps"], "codesign.steps", 1), lr, clip, power, e_max, tw,
                         tuple(params), bounds, tuple(starts), g["gains_only"], k0, weights, tuple(held),
-                        batching_of(g, "codesign"))
+                        batching_of(g, "codesign"), *search_of(g, "codesign"))
     check_thrust(spec)
     return spec
 

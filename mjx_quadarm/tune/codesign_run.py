@@ -43,8 +43,10 @@ from mjx_quadarm.sweep.codesign_spec import (ALPHA2_JOINT_RANGE, Study, effectiv
 from mjx_quadarm.sweep.loading import load_inputs
 from mjx_quadarm.sweep.spec import parse as parse_sweep
 from mjx_quadarm.tune import codesign as C
+from mjx_quadarm.tune import codesign_search as CS
 from mjx_quadarm.tune.objective import project
 from mjx_quadarm.tune.resume import Checkpoint
+from mjx_quadarm.tune.search import SEARCHES
 from mjx_quadarm.tune.windows import compiler_options, resolve_batching
 
 FD_STEP = 1e-2  # central-difference step on the reals of the gradient check
@@ -93,21 +95,25 @@ def starts_of(study: Study):
     return tuple(out)
 
 
-_PROGRAMS: dict = {}  # this process's compiled studies: (study hash, dtype, starts) -> Programs
+_PROGRAMS: dict = {}  # this process's compiled studies: (study hash, dtype, starts, backend, programs) -> Programs
 
 
-def make_programs(study: Study, dtype=jnp.float32, starts=None) -> Programs:
+def make_programs(study: Study, dtype=jnp.float32, starts=None, gradients: bool = True,
+                  anchors: bool = True) -> Programs:
     """The study's plant, lanes (every start x mode x training vehicle) and its two compiled
     programs, in ``dtype`` (float64 inside ``core.numerics.float64``); ``starts``: ``starts_of``'s
-    (default) or a subset. Compiled once per process for the same study, dtype and starts."""
+    (default) or a subset; ``gradients=False``: the forward program only (``gradients`` None);
+    ``anchors=False`` too: nothing compiled (the lanes and the study's functions alone).
+    Compiled once per process for the same study, dtype, starts and programs."""
     starts = starts_of(study) if starts is None else tuple(starts)
-    key = (study_hash(study, _perturbation(study)), str(jnp.dtype(dtype)), starts, jax.default_backend())
+    key = (study_hash(study, _perturbation(study)), str(jnp.dtype(dtype)), starts, jax.default_backend(), gradients,
+           anchors)
     if key not in _PROGRAMS:
-        _PROGRAMS[key] = _compile(study, dtype, starts)
+        _PROGRAMS[key] = _compile(study, dtype, starts, gradients, anchors)
     return _PROGRAMS[key]
 
 
-def _compile(study: Study, dtype, starts) -> Programs:
+def _compile(study: Study, dtype, starts, gradients: bool = True, anchors: bool = True) -> Programs:
     cs = study.codesign
     cast = lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), t)  # noqa: E731
     nom = nominal_params()
@@ -126,6 +132,8 @@ def _compile(study: Study, dtype, starts) -> Programs:
                     traj.ScenarioParams(*(jnp.asarray([float(getattr(sp, f)) for sp in sps], dtype)
                                           for f in traj.ScenarioParams._fields)))
     pr = Programs(cd, lanes, starts, template, None, None, 0.0, dtype)
+    if not anchors:
+        return pr
     theta = pr.theta()
     t0 = time.perf_counter()
     fn = jax.jit(cd.anchors)
@@ -134,7 +142,7 @@ def _compile(study: Study, dtype, starts) -> Programs:
     anchors = fn.lower(theta, lanes).compile(compiler_options(platform, "anchors", cd.batching)
                                              if cd.batching == "soa" else None)
     grads = jax.jit(cd.gradients).lower(theta, lanes, shapes.carries, shapes.coefs).compile(
-        compiler_options(platform, "reverse", cd.batching))
+        compiler_options(platform, "reverse", cd.batching)) if gradients else None
     return pr._replace(anchors=anchors, gradients=grads, compile_s=time.perf_counter() - t0)
 
 
@@ -345,7 +353,12 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
                         f"another --out or remove it")
     out.mkdir(parents=True, exist_ok=True)
     (out / "spec.toml").write_text(study.source)
-    pr = make_programs(study, dtype)
+    searching = cs.method in SEARCHES
+    if searching:  # the forward program of one start's population (tune.codesign_search)
+        pr = make_programs(study, dtype, gradients=False, anchors=False)
+        members = make_programs(study, dtype, CS.member_starts(CS.population_of(cs, pr) + 1), gradients=False)
+    else:
+        pr = members = make_programs(study, dtype)
     hp, tp = out / "training.parquet", out / "training.npz"
     if hp.exists() and tp.exists() and pd.read_parquet(hp)["study_hash"].iloc[0] == h:  # an interrupted study
         hist = pd.read_parquet(hp)
@@ -353,11 +366,12 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
         best = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(pr.theta()),
                                             [jnp.asarray(flat[f"a{i}"]) for i in range(len(flat.files))])
     else:
-        bar = tqdm(total=cs.steps + 1, desc=f"codesign {study.name}", unit="step", disable=not progress,
-                   file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(total=(cs.steps + 1) * (pr.n_starts if searching else 1), desc=f"codesign {study.name}",
+                   unit="generation" if searching else "step", disable=not progress, file=sys.stderr,
+                   dynamic_ncols=True)
 
         def log(rec):
-            if rec["start"] == pr.starts[-1][0]:
+            if searching or rec["start"] == pr.starts[-1][0]:
                 bar.update(1)
             bar.set_postfix_str(f"{rec['start']} J {rec['objective']:.4f}")
             if not progress:
@@ -368,13 +382,18 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
 
         ck = Checkpoint(out / "training.ckpt", h)
         try:
-            best, hist = train(pr, study, log, ck)
+            if searching:
+                best, hist = CS.search_starts(pr, members, study, lambda p_, t_, a_: _records(p_, t_, a_, 0),
+                                              log, out, h)
+            else:
+                best, hist = train(pr, study, log, ck)
         finally:
             bar.close()
         hist = hist.assign(study_hash=h)
         np.savez(tp, **{f"a{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(best))})
         hist.to_parquet(hp, index=False)  # last: the training is finished
         ck.clear()
+        CS.clear(out, pr)
     one = lambda s: jax.tree_util.tree_map(lambda x: x[s], best)  # noqa: E731
     rows = [design_row(pr, study, name, one(s), hist[hist["start"] == name]) for s, (name, _, _) in enumerate(pr.starts)]
     designs = pd.DataFrame(rows)
@@ -386,19 +405,24 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
     pool = trained[trained["feasible"]] if trained["feasible"].any() else trained
     chosen = str(pool.loc[pool["objective"].idxmin(), "start"])
     t0 = time.perf_counter()
-    check = gradcheck(pr, best, [n for n, _, _ in pr.starts].index(chosen)).assign(start=chosen)
-    check.to_parquet(out / "gradcheck.parquet", index=False)
+    if not searching:  # a search has no gradient to check
+        check = gradcheck(pr, best, [n for n, _, _ in pr.starts].index(chosen)).assign(start=chosen)
+        check.to_parquet(out / "gradcheck.parquet", index=False)
     t_check = time.perf_counter() - t0
     designs.to_parquet(out / "designs.parquet", index=False)
     t0 = time.perf_counter()
     heldout(study, out, designs, progress, devices)
     t_held = time.perf_counter() - t0
     dev = jax.devices()[0]
-    steps = hist.drop_duplicates("step")
+    per_step = hist.groupby("step")["wall_s"].sum() if searching else hist.drop_duplicates("step")["wall_s"]
+    n_lanes_member = int(members.lanes.seed.shape[0]) // members.n_starts
     info = {"study_hash": h, "codesign": cs.normalized(), "starts": [n for n, _, _ in pr.starts], "chosen": chosen,
-            "compile_s": pr.compile_s, "batching": pr.codesign.batching,
-            "seconds_per_step_median": float(np.median(steps["wall_s"])),
-            "seconds_training": float(steps["wall_s"].sum()), "seconds_gradcheck": t_check, "seconds_heldout": t_held,
+            "method": cs.method, **({"population": members.n_starts - 1} if searching else {}),
+            "compile_s": members.compile_s, "batching": pr.codesign.batching,
+            "seconds_per_step_median": float(np.median(per_step)), "seconds_training": float(per_step.sum()),
+            "rollouts": int(n_lanes_member * (hist.groupby("start")["candidates"].max().sum() if searching
+                                              else pr.n_starts * (cs.steps + 1))),
+            "seconds_gradcheck": t_check, "seconds_heldout": t_held,
             "n_lanes": int(pr.lanes.seed.shape[0]), "n_vehicles": len(cs.points) * len(cs.seeds),
             "n_windows_per_step": int(pr.lanes.seed.shape[0] * cs.n_windows),
             "l2_thrust_limit_m": l2_thrust_limit(cs), "device": f"{dev.platform}:{dev.device_kind}",

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import pickle
 import time
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
@@ -69,24 +69,58 @@ def _cma_from(data: bytes):
     return opt
 
 
+class Scores(NamedTuple):
+    """What ``evaluate`` returns for the ``P + 1`` members of a generation (the centre first)."""
+
+    loss: np.ndarray  # (P+1,) the loss ranked (non-finite: ranked last, never the best)
+    n_bad: np.ndarray  # (P+1,) vehicles whose rollout is not finite
+    records: list  # P+1 dicts: each member's fields for the history
+    infeasible: np.ndarray | None = None  # (P+1,) bool: ranked after every feasible member; None: all feasible
+
+
+def _order_keys(sc: Scores) -> np.ndarray:
+    """Each member's rank (0: the best): feasible before infeasible, then by loss, non-finite last."""
+    loss = np.asarray(sc.loss, np.float64)
+    bad = ~np.isfinite(loss)
+    infeasible = np.zeros(loss.shape, bool) if sc.infeasible is None else np.asarray(sc.infeasible, bool)
+    order = np.lexsort((np.where(bad, np.inf, loss), infeasible, bad))
+    ranks = np.empty(loss.size, np.float64)
+    ranks[order] = np.arange(loss.size)
+    return ranks
+
+
 def search(evaluate: Callable, raw0, method: str, population: int, sigma: float, generations: int, seed: int = 0,
-           log: Callable | None = None, checkpoint=None):
+           log: Callable | None = None, checkpoint=None, free=None, record: str = "centre"):
     """``(centre, best, history)`` after ``generations`` generations (module docstring).
 
-    ``evaluate(raws)`` takes reals with a leading axis of ``population + 1`` (the centre first)
-    and returns ``(loss (P+1,), term means (P+1, 4), vehicles not finite (P+1,))``. One history record
-    a generation: step, the centre's loss and terms, the best loss so far, the population's best, the
-    candidates evaluated so far (``candidates``; times the vehicles: rollouts), CMA's sigma, wall time."""
+    ``evaluate(raws)`` takes reals with a leading axis of ``population + 1`` (the centre first) and
+    returns ``Scores`` (or ``(loss, term means (P+1, 4), vehicles not finite)``, the tuner's). With
+    ``Scores.infeasible`` the ranking is Deb's rule: every feasible member before every infeasible
+    one, each by its loss (CMA is told ranks; it uses only their order). ``free``: a boolean mask
+    over ``raw0``'s flattened reals, the ones searched (the rest stay at ``raw0``; default all).
+    One history record a generation: step, the loss and fields of the centre (``record="centre"``)
+    or of the generation's best member (``"best"``, its index in ``member``), the best loss so far,
+    the population's best, the candidates evaluated so far (``candidates``; times the vehicles:
+    rollouts), CMA's sigma, wall time."""
     if method not in SEARCHES:
         raise ValueError(f"method: {method!r} is not one of {', '.join(SEARCHES)}")
-    x0, unravel = ravel_pytree(raw0)
-    dtype = x0.dtype
-    x0 = np.asarray(x0, np.float64)
+    x_full, unravel = ravel_pytree(raw0)
+    dtype = x_full.dtype
+    x_full = np.asarray(x_full, np.float64)
+    free = np.ones(x_full.size, bool) if free is None else np.asarray(free, bool).ravel()
+    x0 = x_full[free]
 
     def as_raws(xs):
-        return jax.vmap(unravel)(np.asarray(xs, dtype))
+        full = np.tile(x_full, (len(xs), 1))
+        full[:, free] = xs
+        return jax.vmap(unravel)(np.asarray(full, dtype))
 
-    opt, best, best_loss, history, start = None, x0, np.inf, [], 0
+    def full_of(x):
+        full = x_full.copy()
+        full[free] = x
+        return unravel(np.asarray(full, dtype))
+
+    opt, best, best_key, history, start = None, x0, (True, True, np.inf), [], 0
     if method == "cmaes":
         from cmaes import CMA
 
@@ -94,41 +128,57 @@ def search(evaluate: Callable, raw0, method: str, population: int, sigma: float,
     saved = checkpoint.load() if checkpoint is not None else None
     if saved is not None:
         opt = _cma_from(np.asarray(saved["opt"]).tobytes()) if method == "cmaes" else None
-        best, best_loss = np.asarray(saved["best"], np.float64), float(saved["best_loss"])
+        best = np.asarray(saved["best"], np.float64)
+        best_key = (not np.isfinite(float(saved["best_loss"])), bool(saved.get("best_infeasible", False)),
+                    float(saved["best_loss"]))
         start, history = int(saved["next"]), [dict(rec) for rec in saved["history"]]
     n_cand = int(history[-1]["candidates"]) if history else 0
     for g in range(start, generations + 1):
         interrupt.check()  # a Ctrl-C stops between generations
         t0 = time.perf_counter()
         centre, xs = _centre_and_candidates(opt, method, x0, population, sigma, seed, g)
-        loss, terms, n_bad = jax.device_get(evaluate(as_raws(np.concatenate([centre[None], xs]))))
-        loss, terms, n_bad = np.asarray(loss, np.float64), np.asarray(terms, np.float64), np.asarray(n_bad)
-        finite = np.isfinite(loss)
         everything = np.concatenate([centre[None], xs])
-        if finite.any():
-            j = int(np.argmin(np.where(finite, loss, np.inf)))
-            if loss[j] < best_loss:
-                best, best_loss = everything[j].copy(), float(loss[j])
+        sc = evaluate(as_raws(everything))
+        if not isinstance(sc, Scores):  # the tuner's (loss, term means, vehicles not finite)
+            loss, terms, n_bad = jax.device_get(sc)
+            terms = np.asarray(terms, np.float64)
+            sc = Scores(np.asarray(loss), np.asarray(n_bad),
+                        [{f"term_{k}": float(v) for k, v in zip(LossWeights._fields, t)} for t in terms])
+        loss, n_bad = np.asarray(sc.loss, np.float64), np.asarray(sc.n_bad)
+        infeasible = np.zeros(loss.size, bool) if sc.infeasible is None else np.asarray(sc.infeasible, bool)
+        finite = np.isfinite(loss)
+        ranks = _order_keys(sc)
+        j = int(np.argmin(ranks))
+        key = (not finite[j], bool(infeasible[j]), float(loss[j]))
+        if finite[j] and key < best_key:
+            best, best_key = everything[j].copy(), key
         if opt is not None and g < generations:  # the last generation only evaluates (the final centre)
-            worst = float(np.max(loss[finite])) if finite.any() else 0.0
-            ranked = np.where(finite[1:], loss[1:], worst + 1.0 + np.abs(worst))  # not finite: ranked last
-            opt.tell([(x, float(v)) for x, v in zip(xs, ranked)])
+            if sc.infeasible is None:
+                worst = float(np.max(loss[finite])) if finite.any() else 0.0
+                told = np.where(finite[1:], loss[1:], worst + 1.0 + np.abs(worst))  # not finite: ranked last
+            else:
+                told = ranks[1:]
+            opt.tell([(x, float(v)) for x, v in zip(xs, told)])
         n_cand += int(loss.size)
-        rec = {"step": g, "loss": float(loss[0]), "grad_norm": float("nan"), "finite": bool(finite[0]),
-               "fresh": True, "n_bad": int(n_bad[0]), "best_loss": best_loss,
-               "population_best": float(np.min(np.where(finite[1:], loss[1:], np.inf))),
+        m = 0 if record == "centre" else j
+        rec = {"step": g, **({} if record == "centre" else {"member": m}), "loss": float(loss[m]),
+               "grad_norm": float("nan"), "finite": bool(finite[m]), "fresh": True, "n_bad": int(n_bad[m]),
+               "best_loss": best_key[2], "population_best": float(np.min(np.where(finite[1:], loss[1:], np.inf))),
                "n_candidates_bad": int(np.sum(~finite[1:])), "candidates": n_cand,
                "sigma": float(opt.__dict__.get("_sigma", sigma)) if opt is not None else float(sigma)}
-        rec.update({f"term_{k}": float(v) for k, v in zip(LossWeights._fields, terms[0])})
+        rec.update(sc.records[m])
+        if record != "centre":
+            rec["step"], rec["centre_loss"] = g, float(loss[0])
         rec["anchor_s"] = 0.0
         rec["wall_s"] = time.perf_counter() - t0
         history.append(rec)
         if checkpoint is not None:
-            state = {"next": g + 1, "best": best, "best_loss": best_loss, "history": history}
+            state = {"next": g + 1, "best": best, "best_loss": best_key[2], "best_infeasible": best_key[1],
+                     "history": history}
             if opt is not None:
                 state["opt"] = np.frombuffer(_cma_bytes(opt), np.uint8)
             checkpoint.save(state)
         if log is not None:
             log(rec)
     centre = np.asarray(opt.mean, np.float64) if opt is not None else x0
-    return unravel(np.asarray(centre, dtype)), unravel(np.asarray(best, dtype)), history
+    return full_of(centre), full_of(best), history
