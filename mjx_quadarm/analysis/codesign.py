@@ -199,7 +199,9 @@ def write_codesign_report(out: str | Path) -> Path:
              + (f" in windows of {cs['window_s']:g} s" if method == "adam" else "") + "): "
              f"link 2's length (mass by the same-section rule), the joint torque limit, the arm channel's joint-2 "
              f"range and {', '.join(p for p in cs['parameters'] if p not in ('l2', 'tau_arm_max', 'alpha2_max'))}, "
-             f"each swing mode (coop, uav) with its own gains. Objective: coop's soft peak swing (the "
+             + ("each swing mode (coop, uav) with its own gains" if method == "adam" else
+                "coop with its own gains, uav held at the start's gains (Table 4's, not searched: the baseline)")
+             + ". Objective: coop's soft peak swing (the "
              f"L_{2 * cs['peak_power']} norm of the swing angle) over uav's, both rms tracking errors at most "
              f"{cs['rms_error_max_m']:g} m, thrust / weight at least {cs['thrust_weight_min']:g} at the heaviest "
              f"training payload (link 2 at most {info['l2_thrust_limit_m']:.4f} m), the working domain and joint "
@@ -214,7 +216,9 @@ def write_codesign_report(out: str | Path) -> Path:
                   f"l2 = {d['l2']:.4f} m, m2 = {d['m2']:.3f} kg, torque limit {d['tau_arm_max']:.3f} N·m, "
                   f"arm range {d['alpha2_max']:.3f} rad, thrust / weight {d['thrust_weight']:.2f}; {best['pairs']} pairs)"
                   f"; the paper's {PAPER_ARM_REDUCTION:g} % is "
-                  + ("within reach." if best["reduction_pct"] >= PAPER_ARM_REDUCTION else "not reached."), ""]
+                  + ("within reach." if best["reduction_pct"] >= PAPER_ARM_REDUCTION else "not reached.")
+                  + ("" if method == "adam" else " The baseline is uav at the start's gains, not tuned: against another"
+                     " study's tuned uav, compare coop's own max swing (docs/codesign.md)."), ""]
     if best is not None:
         lines += [f"Its gains (`gains/{best['start']}_<mode>.toml`, `quadarm run --controller tuned --gains ...`), "
                   "beside Table 4's mcg gains (every start is their projection into Assumption 2):", ""]
