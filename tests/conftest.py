@@ -50,16 +50,16 @@ def x64():
 # command and the slow phase's ``-m slow``; from the logs' longest tests, less what a later change
 # cut): pytest-xdist hands out whole files (--dist loadfile) in collection order, so the longest go
 # first and neither core waits alone at the end. A file not listed costs 0.
-FAST_SECONDS = {"test_multihost.py": 350, "test_faults.py": 190, "test_user_plant.py": 80, "test_design.py": 70,
-                "test_model_vs_mujoco.py": 65, "test_plant_interface.py": 60, "test_same_numbers.py": 55,
-                "test_versions.py": 50, "test_controllers.py": 45, "test_api.py": 35, "test_plant_options.py": 32,
-                "test_soa_derivatives.py": 30}
-SLOW_SECONDS = {"test_windows.py": 510, "test_plant_interface.py": 370, "test_sweep.py": 275, "test_soa.py": 280,
-                "test_codesign.py": 330,
-                "test_model_plant.py": 260, "test_tune.py": 250, "test_notebook.py": 210, "test_closed_loop.py": 200,
-                "test_faults.py": 190, "test_user_plant.py": 180, "test_plant.py": 155, "test_design.py": 150,
-                "test_multihost.py": 135, "test_sysid.py": 110, "test_registry.py": 90, "test_objective.py": 60,
-                "test_estimation.py": 55, "test_model_vs_mujoco.py": 50, "test_cli.py": 40, "test_plant_options.py": 36}
+FAST_SECONDS = {"test_multihost.py": 370, "test_faults.py": 190, "test_search.py": 85, "test_same_numbers.py": 80,
+                "test_versions.py": 70, "test_user_plant.py": 60, "test_plant_interface.py": 47, "test_design.py": 40,
+                "test_controllers.py": 37, "test_model_vs_mujoco.py": 28, "test_bad_input.py": 22, "test_api.py": 21,
+                "test_closed_loop.py": 14, "test_plant_options.py": 13, "test_soa_derivatives.py": 7}
+SLOW_SECONDS = {"test_closed_loop.py": 660, "test_windows.py": 450, "test_codesign.py": 380,
+                "test_plant_interface.py": 256, "test_model_plant.py": 205, "test_soa.py": 203, "test_sweep.py": 198,
+                "test_faults.py": 192, "test_tune.py": 175, "test_plant.py": 160, "test_user_plant.py": 147,
+                "test_notebook.py": 143, "test_design.py": 135, "test_objective.py": 102, "test_sysid.py": 98,
+                "test_multihost.py": 82, "test_registry.py": 52, "test_estimation.py": 44,
+                "test_model_vs_mujoco.py": 29, "test_plant_options.py": 29, "test_cli.py": 20}
 
 
 def pytest_collection_modifyitems(config, items):
