@@ -356,7 +356,7 @@ def run_study(study: Study | str | Path, out: str | Path, progress: bool = True,
     searching = cs.method in SEARCHES
     if searching:  # the forward program of one start's population (tune.codesign_search)
         pr = make_programs(study, dtype, gradients=False, anchors=False)
-        members = make_programs(study, dtype, CS.member_starts(CS.population_of(cs, pr) + 1), gradients=False)
+        members = make_programs(study, dtype, CS.member_starts(pr, CS.population_of(cs, pr) + 1), gradients=False)
     else:
         pr = members = make_programs(study, dtype)
     hp, tp = out / "training.parquet", out / "training.npz"

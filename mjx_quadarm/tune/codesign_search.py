@@ -16,9 +16,10 @@ per generation (its own checkpoint); a start's history records, every generation
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
-import jax
 from jax.flatten_util import ravel_pytree
 
 from mjx_quadarm.tune import codesign as C
@@ -26,9 +27,11 @@ from mjx_quadarm.tune.resume import Checkpoint
 from mjx_quadarm.tune.search import Scores, default_population, search
 
 
-def member_starts(n_members: int) -> tuple:
-    """The virtual starts of the population's program: one a member (centre and candidates)."""
-    return tuple((f"member{j}", (0.0589, 0.2, 0.4), True) for j in range(n_members))
+def member_starts(pr_base, n_members: int) -> tuple:
+    """The virtual starts of the population's program: one a member (centre and candidates), each
+    on the first start's design (a placeholder: every generation replaces all of its reals)."""
+    _, design, _ = pr_base.starts[0]
+    return tuple((f"member{j}", design, True) for j in range(n_members))
 
 
 def searched_mask(theta, parameters, free: bool):
@@ -64,7 +67,7 @@ def search_starts(pr_base, pr_members, study, records, log=None, checkpoint_dir=
         free_flat = np.asarray(ravel_pytree(jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), mask))[0]) > 0
 
         def evaluate(raws, name=name):
-            theta = jax.tree_util.tree_map(lambda x: jax.numpy.asarray(x, pr_members.dtype), raws)
+            theta = jax.tree_util.tree_map(lambda x: jnp.asarray(x, pr_members.dtype), raws)
             a = pr_members.anchors(theta, pr_members.lanes)
             recs = records(pr_members, theta, a)
             lane_loss = np.asarray(jax.device_get(a.loss))
@@ -81,7 +84,7 @@ def search_starts(pr_base, pr_members, study, records, log=None, checkpoint_dir=
                             free=free_flat, record="best")
         bests.append(best)
         hist += h
-    best = jax.tree_util.tree_map(lambda *xs: jax.numpy.asarray(np.stack(xs), pr_base.dtype), *bests)
+    best = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs), pr_base.dtype), *bests)
     return best, pd.DataFrame(hist)
 
 

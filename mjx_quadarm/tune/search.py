@@ -78,11 +78,9 @@ class Scores(NamedTuple):
     infeasible: np.ndarray | None = None  # (P+1,) bool: ranked after every feasible member; None: all feasible
 
 
-def _order_keys(sc: Scores) -> np.ndarray:
+def _ranks(loss: np.ndarray, infeasible: np.ndarray) -> np.ndarray:
     """Each member's rank (0: the best): feasible before infeasible, then by loss, non-finite last."""
-    loss = np.asarray(sc.loss, np.float64)
     bad = ~np.isfinite(loss)
-    infeasible = np.zeros(loss.shape, bool) if sc.infeasible is None else np.asarray(sc.infeasible, bool)
     order = np.lexsort((np.where(bad, np.inf, loss), infeasible, bad))
     ranks = np.empty(loss.size, np.float64)
     ranks[order] = np.arange(loss.size)
@@ -110,15 +108,16 @@ def search(evaluate: Callable, raw0, method: str, population: int, sigma: float,
     free = np.ones(x_full.size, bool) if free is None else np.asarray(free, bool).ravel()
     x0 = x_full[free]
 
-    def as_raws(xs):
+    def filled(xs):  # searched reals (N, n_free) -> every real (N, n), the rest at raw0's
         full = np.tile(x_full, (len(xs), 1))
         full[:, free] = xs
-        return jax.vmap(unravel)(np.asarray(full, dtype))
+        return np.asarray(full, dtype)
+
+    def as_raws(xs):
+        return jax.vmap(unravel)(filled(xs))
 
     def full_of(x):
-        full = x_full.copy()
-        full[free] = x
-        return unravel(np.asarray(full, dtype))
+        return unravel(filled(x[None])[0])
 
     opt, best, best_key, history, start = None, x0, (True, True, np.inf), [], 0
     if method == "cmaes":
@@ -147,7 +146,7 @@ def search(evaluate: Callable, raw0, method: str, population: int, sigma: float,
         loss, n_bad = np.asarray(sc.loss, np.float64), np.asarray(sc.n_bad)
         infeasible = np.zeros(loss.size, bool) if sc.infeasible is None else np.asarray(sc.infeasible, bool)
         finite = np.isfinite(loss)
-        ranks = _order_keys(sc)
+        ranks = _ranks(loss, infeasible)
         j = int(np.argmin(ranks))
         key = (not finite[j], bool(infeasible[j]), float(loss[j]))
         if finite[j] and key < best_key:
